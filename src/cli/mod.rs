@@ -1,0 +1,36 @@
+//! The command line: one file per subcommand. Each returns an exit code or an error
+//! for `main` to print once.
+
+pub mod gains;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "morphd", version, about = "Commission and supervise the four EPOS2 drives of a morphing wing over CANopen")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Convert the controller gains to EPOS units and check them against the drive's object dictionary.
+    Gains(gains::GainsArgs),
+}
+
+/// Options every subcommand that reads a configuration shares.
+#[derive(Debug, clap::Args)]
+pub struct ConfigArg {
+    /// Configuration file (default: the built-in configs/wing.toml).
+    #[arg(long, short = 'c', value_name = "FILE")]
+    pub config: Option<PathBuf>,
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Gains(args) => gains::run(&args),
+    }
+}

@@ -1,0 +1,134 @@
+//! Stage two of configuration: the validated model the rest of morphd uses.
+//! Nothing downstream re-validates these values.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use crate::canopen::NodeId;
+use crate::gains::{Factors, GainsSpec};
+
+/// The whole validated configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// Where it came from, for messages: a path, or `configs/wing.toml (built in)`.
+    pub source: String,
+    pub bus: Bus,
+    pub network: Network,
+    pub identity: Identity,
+    /// The object dictionary file; `None` means the built-in `od/epos2.eds`.
+    pub eds: Option<PathBuf>,
+    pub motor: Motor,
+    pub mechanism: Mechanism,
+    pub gains: GainsSpec,
+    pub factors: Factors,
+    pub profile: Profile,
+    pub supervision: Supervision,
+    pub drives: Vec<Drive>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Bus {
+    pub interface: String,
+    pub bitrate: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Network {
+    pub heartbeat_period: Duration,
+    pub heartbeat_loss_factor: u32,
+    pub boot_timeout: Duration,
+    pub sync_period: Duration,
+    pub sdo_timeout: Duration,
+    pub sdo_retries: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Identity {
+    pub vendor_id: u32,
+    pub product_code: u32,
+}
+
+/// The motor model of the paper (line quantities, SI) and its drive limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Motor {
+    pub resistance_ohm: f64,
+    pub inductance_h: f64,
+    pub torque_constant_nm_per_a: f64,
+    pub back_emf_v_s_per_rad: f64,
+    pub inertia_kg_m2: f64,
+    pub friction_nm_s_per_rad: f64,
+    pub supply_v: f64,
+    pub pole_pairs: u8,
+    pub continuous_current_ma: u16,
+    pub max_current_ma: u16,
+    pub max_speed_rpm: u32,
+    pub thermal_time_constant_s: f64,
+}
+
+/// The rotation-to-travel mechanism (not in the paper: assumptions of the config).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mechanism {
+    pub travel_mm_per_rev: f64,
+    pub encoder_counts_per_rev: u32,
+}
+
+impl Mechanism {
+    pub fn counts_per_mm(&self) -> f64 {
+        f64::from(self.encoder_counts_per_rev) / self.travel_mm_per_rev
+    }
+}
+
+/// Profile parameters in drive units.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Profile {
+    pub velocity_rpm: u32,
+    pub acceleration_rpm_s: u32,
+    pub deceleration_rpm_s: u32,
+    pub quick_stop_deceleration_rpm_s: u32,
+    pub max_following_error_counts: u32,
+}
+
+/// Where the flight-case table is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum FlightCaseSource {
+    /// `configs/flight-cases.csv` as compiled into the binary.
+    BuiltIn,
+    File(PathBuf),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Supervision {
+    pub flight_cases: FlightCaseSource,
+    pub max_neighbour_difference_mm: f64,
+    /// Pairs of indices into `Config::drives` whose setpoints may differ by at most
+    /// `max_neighbour_difference_mm`.
+    pub neighbours: Vec<(usize, usize)>,
+}
+
+/// LVDT calibration: `displacement_mm = (input_mv - offset_mv) / mv_per_mm`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lvdt {
+    pub offset_mv: f64,
+    pub mv_per_mm: f64,
+}
+
+impl Lvdt {
+    pub fn displacement_mm(&self, input_mv: f64) -> f64 {
+        (input_mv - self.offset_mv) / self.mv_per_mm
+    }
+
+    pub fn input_mv(&self, displacement_mm: f64) -> f64 {
+        self.offset_mv + displacement_mm * self.mv_per_mm
+    }
+}
+
+/// One actuator and its drive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Drive {
+    pub name: String,
+    pub node_id: NodeId,
+    pub chord_percent: f64,
+    pub lvdt: Lvdt,
+    pub travel_min_mm: f64,
+    pub travel_max_mm: f64,
+}

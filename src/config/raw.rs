@@ -1,0 +1,146 @@
+//! Stage one of configuration: the TOML file as written, with the span of every value
+//! that stage two validates. Unknown keys are refused here.
+
+use serde::Deserialize;
+use toml::Spanned;
+
+type S<T> = Spanned<T>;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    pub bus: RawBus,
+    pub network: RawNetwork,
+    pub drive: RawDriveType,
+    pub motor: RawMotor,
+    pub mechanism: RawMechanism,
+    pub gains: RawGains,
+    pub profile: RawProfile,
+    pub supervision: RawSupervision,
+    pub drives: S<Vec<RawDrive>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawBus {
+    pub interface: S<String>,
+    pub bitrate: S<i64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawNetwork {
+    pub heartbeat_period_ms: S<i64>,
+    pub heartbeat_loss_factor: S<i64>,
+    pub boot_timeout_ms: S<i64>,
+    pub sync_period_ms: S<i64>,
+    pub sdo_timeout_ms: S<i64>,
+    pub sdo_retries: S<i64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDriveType {
+    pub vendor_id: S<i64>,
+    pub product_code: S<i64>,
+    pub eds: Option<S<String>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawMotor {
+    pub resistance_ohm: S<f64>,
+    pub inductance_h: S<f64>,
+    pub torque_constant_nm_per_a: S<f64>,
+    pub back_emf_v_s_per_rad: S<f64>,
+    pub inertia_kg_m2: S<f64>,
+    pub friction_nm_s_per_rad: S<f64>,
+    pub supply_v: S<f64>,
+    pub pole_pairs: S<i64>,
+    pub continuous_current_ma: S<i64>,
+    pub max_current_ma: S<i64>,
+    pub max_speed_rpm: S<i64>,
+    pub thermal_time_constant_s: S<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawMechanism {
+    pub travel_mm_per_rev: S<f64>,
+    pub encoder_counts_per_rev: S<i64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawGains {
+    pub current: RawLoopGains,
+    pub speed: RawLoopGains,
+    pub position: RawLoopGains,
+    #[serde(default)]
+    pub factors: RawFactors,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum RawMethod {
+    Imc,
+    Explicit,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLoopGains {
+    pub method: S<RawMethod>,
+    pub bandwidth_rad_s: Option<S<f64>>,
+    pub kp: Option<S<f64>>,
+    pub ki: Option<S<f64>>,
+    pub kd: Option<S<f64>>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFactors {
+    pub current_p: Option<S<f64>>,
+    pub current_i: Option<S<f64>>,
+    pub speed_p: Option<S<f64>>,
+    pub speed_i: Option<S<f64>>,
+    pub position_p: Option<S<f64>>,
+    pub position_i: Option<S<f64>>,
+    pub position_d: Option<S<f64>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawProfile {
+    pub velocity_rpm: S<i64>,
+    pub acceleration_rpm_s: S<i64>,
+    pub deceleration_rpm_s: S<i64>,
+    pub quick_stop_deceleration_rpm_s: S<i64>,
+    pub max_following_error_counts: S<i64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSupervision {
+    pub flight_cases: S<String>,
+    pub max_neighbour_difference_mm: S<f64>,
+    pub neighbours: S<Vec<[String; 2]>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDrive {
+    pub name: S<String>,
+    pub node_id: S<i64>,
+    pub chord_percent: S<f64>,
+    pub lvdt: RawLvdt,
+    pub travel_min_mm: Option<S<f64>>,
+    pub travel_max_mm: Option<S<f64>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLvdt {
+    pub offset_mv: S<f64>,
+    pub mv_per_mm: S<f64>,
+}

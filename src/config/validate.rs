@@ -1,0 +1,310 @@
+//! Turns the raw TOML structure into the validated model, one checked key at a time.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Duration;
+
+use toml::Spanned;
+
+use super::error::{ConfigError, SourceMap};
+use super::model::*;
+use super::raw::*;
+use crate::canopen::NodeId;
+use crate::gains::{Factors, GainsSpec, LoopSpec};
+
+/// CiA 301 bit rates a CANopen device may support.
+const BITRATES: [i64; 8] = [10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000];
+
+pub struct Validator<'a> {
+    pub map: SourceMap<'a>,
+    /// The folder relative paths are taken from; `None` for the built-in config.
+    pub dir: Option<&'a Path>,
+}
+
+type R<T> = Result<T, ConfigError>;
+
+impl Validator<'_> {
+    fn err<T>(&self, v: &Spanned<T>, key: &str, message: impl Into<String>) -> ConfigError {
+        self.map.error(v.span().start, key, message)
+    }
+
+    fn positive(&self, v: &Spanned<f64>, key: &str, unit: &str) -> R<f64> {
+        let x = *v.get_ref();
+        if x.is_finite() && x > 0.0 {
+            Ok(x)
+        } else {
+            Err(self.err(v, key, format!("{x} is not accepted: a positive number of {unit} is required")))
+        }
+    }
+
+    fn non_negative(&self, v: &Spanned<f64>, key: &str, unit: &str) -> R<f64> {
+        let x = *v.get_ref();
+        if x.is_finite() && x >= 0.0 {
+            Ok(x)
+        } else {
+            Err(self.err(v, key, format!("{x} is not accepted: zero or a positive number of {unit} is required")))
+        }
+    }
+
+    fn finite(&self, v: &Spanned<f64>, key: &str) -> R<f64> {
+        let x = *v.get_ref();
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(self.err(v, key, format!("{x} is not accepted: a finite number is required")))
+        }
+    }
+
+    fn int_in(&self, v: &Spanned<i64>, key: &str, lo: i64, hi: i64, unit: &str) -> R<i64> {
+        let x = *v.get_ref();
+        if (lo..=hi).contains(&x) {
+            Ok(x)
+        } else {
+            Err(self.err(v, key, format!("{x} is out of range: accepted {lo}..={hi} {unit}")))
+        }
+    }
+
+    fn ms(&self, v: &Spanned<i64>, key: &str, hi: i64) -> R<Duration> {
+        Ok(Duration::from_millis(self.int_in(v, key, 1, hi, "ms")? as u64))
+    }
+
+    pub fn config(&self, raw: RawConfig) -> R<Config> {
+        let drives = self.drives(&raw.drives)?;
+        let supervision = self.supervision(&raw.supervision, &drives)?;
+        Ok(Config {
+            source: self.map.file.to_string(),
+            bus: self.bus(&raw.bus)?,
+            network: self.network(&raw.network)?,
+            identity: Identity {
+                vendor_id: self.int_in(&raw.drive.vendor_id, "drive.vendor_id", 0, u32::MAX as i64, "")? as u32,
+                product_code: self.int_in(&raw.drive.product_code, "drive.product_code", 0, u32::MAX as i64, "")? as u32,
+            },
+            eds: match &raw.drive.eds {
+                None => None,
+                Some(p) => Some(self.path(p, "drive.eds")?),
+            },
+            motor: self.motor(&raw.motor)?,
+            mechanism: Mechanism {
+                travel_mm_per_rev: self.positive(&raw.mechanism.travel_mm_per_rev, "mechanism.travel_mm_per_rev", "mm")?,
+                encoder_counts_per_rev: self.int_in(
+                    &raw.mechanism.encoder_counts_per_rev,
+                    "mechanism.encoder_counts_per_rev",
+                    4,
+                    10_000_000,
+                    "counts",
+                )? as u32,
+            },
+            gains: GainsSpec {
+                current: self.loop_spec(&raw.gains.current, "gains.current", false)?,
+                speed: self.loop_spec(&raw.gains.speed, "gains.speed", false)?,
+                position: self.loop_spec(&raw.gains.position, "gains.position", true)?,
+            },
+            factors: self.factors(&raw.gains.factors)?,
+            profile: self.profile(&raw.profile)?,
+            supervision,
+            drives,
+        })
+    }
+
+    fn path(&self, p: &Spanned<String>, key: &str) -> R<std::path::PathBuf> {
+        if p.get_ref().trim().is_empty() {
+            return Err(self.err(p, key, "an empty path is not accepted"));
+        }
+        Ok(match self.dir {
+            Some(d) => d.join(p.get_ref()),
+            None => std::path::PathBuf::from(p.get_ref()),
+        })
+    }
+
+    fn bus(&self, b: &RawBus) -> R<Bus> {
+        let name = b.interface.get_ref();
+        // Linux interface names are at most 15 bytes (IFNAMSIZ - 1), without '/' or blanks.
+        if name.is_empty() || name.len() > 15 || name.contains(['/', ' ', '\t']) {
+            return Err(self.err(&b.interface, "bus.interface", format!("{name:?} is not a Linux interface name (1..15 characters, no '/' or blanks), e.g. can0, vcan0")));
+        }
+        let rate = *b.bitrate.get_ref();
+        if !BITRATES.contains(&rate) {
+            return Err(self.err(&b.bitrate, "bus.bitrate", format!("{rate} bit/s is not a CANopen bit rate; accepted: {BITRATES:?}")));
+        }
+        Ok(Bus { interface: name.clone(), bitrate: rate as u32 })
+    }
+
+    fn network(&self, n: &RawNetwork) -> R<Network> {
+        Ok(Network {
+            // 0x1017 is UNSIGNED16 ms; 0 would switch the heartbeat off, which supervision needs.
+            heartbeat_period: self.ms(&n.heartbeat_period_ms, "network.heartbeat_period_ms", 65535)?,
+            heartbeat_loss_factor: self.int_in(&n.heartbeat_loss_factor, "network.heartbeat_loss_factor", 1, 100, "periods")? as u32,
+            boot_timeout: self.ms(&n.boot_timeout_ms, "network.boot_timeout_ms", 600_000)?,
+            sync_period: self.ms(&n.sync_period_ms, "network.sync_period_ms", 65_535)?,
+            sdo_timeout: self.ms(&n.sdo_timeout_ms, "network.sdo_timeout_ms", 60_000)?,
+            sdo_retries: self.int_in(&n.sdo_retries, "network.sdo_retries", 0, 10, "retries")? as u32,
+        })
+    }
+
+    fn motor(&self, m: &RawMotor) -> R<Motor> {
+        Ok(Motor {
+            resistance_ohm: self.positive(&m.resistance_ohm, "motor.resistance_ohm", "ohm")?,
+            inductance_h: self.positive(&m.inductance_h, "motor.inductance_h", "H")?,
+            torque_constant_nm_per_a: self.positive(&m.torque_constant_nm_per_a, "motor.torque_constant_nm_per_a", "N m/A")?,
+            back_emf_v_s_per_rad: self.positive(&m.back_emf_v_s_per_rad, "motor.back_emf_v_s_per_rad", "V s/rad")?,
+            inertia_kg_m2: self.positive(&m.inertia_kg_m2, "motor.inertia_kg_m2", "kg m^2")?,
+            friction_nm_s_per_rad: self.non_negative(&m.friction_nm_s_per_rad, "motor.friction_nm_s_per_rad", "N m s/rad")?,
+            supply_v: self.positive(&m.supply_v, "motor.supply_v", "V")?,
+            pole_pairs: self.int_in(&m.pole_pairs, "motor.pole_pairs", 1, 255, "")? as u8,
+            continuous_current_ma: self.int_in(&m.continuous_current_ma, "motor.continuous_current_ma", 1, 65535, "mA")? as u16,
+            max_current_ma: self.int_in(&m.max_current_ma, "motor.max_current_ma", 1, 65535, "mA")? as u16,
+            max_speed_rpm: self.int_in(&m.max_speed_rpm, "motor.max_speed_rpm", 1, u32::MAX as i64, "rpm")? as u32,
+            thermal_time_constant_s: {
+                let t = self.positive(&m.thermal_time_constant_s, "motor.thermal_time_constant_s", "s")?;
+                if !(0.1..=6553.5).contains(&t) {
+                    return Err(self.err(&m.thermal_time_constant_s, "motor.thermal_time_constant_s", format!("{t} s is out of range: accepted 0.1..=6553.5 s (0x6410:05 is in 0.1 s)")));
+                }
+                t
+            },
+        })
+    }
+
+    fn loop_spec(&self, g: &RawLoopGains, key: &str, allow_d: bool) -> R<LoopSpec> {
+        let forbid = |v: &Option<Spanned<f64>>, name: &str, why: &str| -> R<()> {
+            match v {
+                Some(v) => Err(self.err(v, &format!("{key}.{name}"), why.to_string())),
+                None => Ok(()),
+            }
+        };
+        match g.method.get_ref() {
+            RawMethod::Imc => {
+                forbid(&g.kp, "kp", "method = \"imc\" derives kp; remove it or use method = \"explicit\"")?;
+                forbid(&g.ki, "ki", "method = \"imc\" derives ki; remove it or use method = \"explicit\"")?;
+                forbid(&g.kd, "kd", "method = \"imc\" has no kd; remove it or use method = \"explicit\"")?;
+                let Some(w) = &g.bandwidth_rad_s else {
+                    return Err(self.err(&g.method, &format!("{key}.bandwidth_rad_s"), "method = \"imc\" needs bandwidth_rad_s (the closed-loop bandwidth w_c in rad/s)"));
+                };
+                Ok(LoopSpec::Imc { bandwidth_rad_s: self.positive(w, &format!("{key}.bandwidth_rad_s"), "rad/s")? })
+            }
+            RawMethod::Explicit => {
+                forbid(&g.bandwidth_rad_s, "bandwidth_rad_s", "method = \"explicit\" takes kp, ki (and kd for position), not a bandwidth")?;
+                if !allow_d {
+                    forbid(&g.kd, "kd", "this loop is PI: an EPOS2 has no D gain for it")?;
+                }
+                let Some(kp) = &g.kp else {
+                    return Err(self.err(&g.method, &format!("{key}.kp"), "method = \"explicit\" needs kp"));
+                };
+                let opt = |v: &Option<Spanned<f64>>, name: &str| -> R<f64> {
+                    v.as_ref().map(|v| self.finite(v, &format!("{key}.{name}"))).unwrap_or(Ok(0.0))
+                };
+                if !allow_d && g.ki.is_none() {
+                    return Err(self.err(&g.method, &format!("{key}.ki"), "method = \"explicit\" needs ki for a PI loop"));
+                }
+                Ok(LoopSpec::Explicit {
+                    kp: self.finite(kp, &format!("{key}.kp"))?,
+                    ki: opt(&g.ki, "ki")?,
+                    kd: opt(&g.kd, "kd")?,
+                })
+            }
+        }
+    }
+
+    fn factors(&self, f: &RawFactors) -> R<Factors> {
+        let d = Factors::default();
+        let get = |v: &Option<Spanned<f64>>, name: &str, default: f64| -> R<f64> {
+            match v {
+                Some(v) => self.positive(v, &format!("gains.factors.{name}"), "SI units per EPOS unit"),
+                None => Ok(default),
+            }
+        };
+        Ok(Factors {
+            current_p: get(&f.current_p, "current_p", d.current_p)?,
+            current_i: get(&f.current_i, "current_i", d.current_i)?,
+            speed_p: get(&f.speed_p, "speed_p", d.speed_p)?,
+            speed_i: get(&f.speed_i, "speed_i", d.speed_i)?,
+            position_p: get(&f.position_p, "position_p", d.position_p)?,
+            position_i: get(&f.position_i, "position_i", d.position_i)?,
+            position_d: get(&f.position_d, "position_d", d.position_d)?,
+        })
+    }
+
+    fn profile(&self, p: &RawProfile) -> R<Profile> {
+        let u = |v: &Spanned<i64>, name: &str, unit: &str| -> R<u32> {
+            Ok(self.int_in(v, &format!("profile.{name}"), 1, u32::MAX as i64, unit)? as u32)
+        };
+        Ok(Profile {
+            velocity_rpm: u(&p.velocity_rpm, "velocity_rpm", "rpm")?,
+            acceleration_rpm_s: u(&p.acceleration_rpm_s, "acceleration_rpm_s", "rpm/s")?,
+            deceleration_rpm_s: u(&p.deceleration_rpm_s, "deceleration_rpm_s", "rpm/s")?,
+            quick_stop_deceleration_rpm_s: u(&p.quick_stop_deceleration_rpm_s, "quick_stop_deceleration_rpm_s", "rpm/s")?,
+            max_following_error_counts: u(&p.max_following_error_counts, "max_following_error_counts", "counts")?,
+        })
+    }
+
+    fn supervision(&self, s: &RawSupervision, drives: &[Drive]) -> R<Supervision> {
+        let by_name: HashMap<&str, usize> = drives.iter().enumerate().map(|(i, d)| (d.name.as_str(), i)).collect();
+        let mut neighbours = Vec::new();
+        for [a, b] in s.neighbours.get_ref() {
+            let find = |n: &String| {
+                by_name.get(n.as_str()).copied().ok_or_else(|| {
+                    let names: Vec<&str> = drives.iter().map(|d| d.name.as_str()).collect();
+                    self.err(&s.neighbours, "supervision.neighbours", format!("{n:?} is not a drive name; the drives are {names:?}"))
+                })
+            };
+            let (ia, ib) = (find(a)?, find(b)?);
+            if ia == ib {
+                return Err(self.err(&s.neighbours, "supervision.neighbours", format!("{a:?} cannot be its own neighbour")));
+            }
+            neighbours.push((ia, ib));
+        }
+        let flight_cases = if self.dir.is_none() && s.flight_cases.get_ref() == "flight-cases.csv" {
+            FlightCaseSource::BuiltIn
+        } else {
+            FlightCaseSource::File(self.path(&s.flight_cases, "supervision.flight_cases")?)
+        };
+        Ok(Supervision {
+            flight_cases,
+            max_neighbour_difference_mm: self.positive(&s.max_neighbour_difference_mm, "supervision.max_neighbour_difference_mm", "mm")?,
+            neighbours,
+        })
+    }
+
+    fn drives(&self, list: &Spanned<Vec<RawDrive>>) -> R<Vec<Drive>> {
+        if list.get_ref().len() != 4 {
+            return Err(self.err(list, "drives", format!("{} [[drives]] tables given: the wing has exactly four actuators", list.get_ref().len())));
+        }
+        let mut out: Vec<Drive> = Vec::new();
+        for (i, d) in list.get_ref().iter().enumerate() {
+            let key = |k: &str| format!("drives[{}].{k}", i + 1);
+            let name = d.name.get_ref().trim().to_string();
+            if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+                return Err(self.err(&d.name, &key("name"), format!("{name:?} is not accepted: use letters, digits, '-' and '_'")));
+            }
+            let node_id = NodeId::try_from(*d.node_id.get_ref()).map_err(|e| self.err(&d.node_id, &key("node_id"), e.to_string()))?;
+            if let Some(other) = out.iter().find(|o| o.node_id == node_id) {
+                return Err(self.err(&d.node_id, &key("node_id"), format!("node id {node_id} is already used by drive {:?}: every drive needs its own node id", other.name)));
+            }
+            if out.iter().any(|o| o.name == name) {
+                return Err(self.err(&d.name, &key("name"), format!("drive name {name:?} is used twice")));
+            }
+            let chord = self.positive(&d.chord_percent, &key("chord_percent"), "% of chord")?;
+            if chord >= 100.0 {
+                return Err(self.err(&d.chord_percent, &key("chord_percent"), format!("{chord} is not accepted: a chord position is 0..100 %")));
+            }
+            let mv_per_mm = self.finite(&d.lvdt.mv_per_mm, &key("lvdt.mv_per_mm"))?;
+            if mv_per_mm == 0.0 {
+                return Err(self.err(&d.lvdt.mv_per_mm, &key("lvdt.mv_per_mm"), "0 is not accepted: the LVDT sensitivity must be non-zero"));
+            }
+            let offset_mv = self.finite(&d.lvdt.offset_mv, &key("lvdt.offset_mv"))?;
+            let min = match &d.travel_min_mm {
+                Some(v) => self.finite(v, &key("travel_min_mm"))?,
+                None => -3.0,
+            };
+            let max = match &d.travel_max_mm {
+                Some(v) => self.finite(v, &key("travel_max_mm"))?,
+                None => 3.0,
+            };
+            if min >= max {
+                let at = d.travel_min_mm.as_ref().or(d.travel_max_mm.as_ref()).unwrap_or(&d.chord_percent);
+                return Err(self.err(at, &key("travel_min_mm"), format!("travel {min}..{max} mm is empty: travel_min_mm must be below travel_max_mm")));
+            }
+            out.push(Drive { name, node_id, chord_percent: chord, lvdt: Lvdt { offset_mv, mv_per_mm }, travel_min_mm: min, travel_max_mm: max });
+        }
+        Ok(out)
+    }
+}

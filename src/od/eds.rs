@@ -1,0 +1,486 @@
+//! The EDS/DCF reader (CiA 306): every key it cannot read is an error naming the file,
+//! line, section and key. Nothing is skipped and no value is truncated.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+use std::path::Path;
+
+use super::dictionary::{Access, DeviceInfo, Entry, Object, ObjectDictionary, ObjectKind, ValueExpr};
+use super::ini::{IniError, IniFile, IniSection};
+use super::value::{parse_integer, DataType, Value, ValueError};
+use crate::canopen::ObjectIndex;
+
+/// Where an EDS error is and what it is.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub struct EdsError {
+    pub file: String,
+    pub line: usize,
+    pub section: Option<String>,
+    pub key: Option<String>,
+    pub kind: EdsErrorKind,
+}
+
+impl fmt::Display for EdsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}:", self.file, self.line)?;
+        if let Some(s) = &self.section {
+            write!(f, " [{s}]")?;
+        }
+        if let Some(k) = &self.key {
+            write!(f, " {k}:")?;
+        }
+        write!(f, " {}", self.kind)
+    }
+}
+
+/// The causes of an EDS error.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EdsErrorKind {
+    #[error("cannot read the file: {0}")]
+    Io(String),
+    #[error("{0}")]
+    Syntax(IniError),
+    #[error("the required key is missing")]
+    MissingKey,
+    #[error("section [{0}] is missing")]
+    MissingSection(String),
+    #[error("{0}")]
+    BadValue(ValueError),
+    #[error("unknown DataType 0x{0:04X}; accepted: 0x0001-0x000A, 0x000F, 0x0011, 0x0015, 0x001B")]
+    UnknownDataType(u16),
+    #[error("unknown ObjectType 0x{0:X}; accepted: 0x2 DOMAIN, 0x7 VAR, 0x8 ARRAY, 0x9 RECORD")]
+    UnknownObjectType(u16),
+    #[error("unknown AccessType {0:?}; accepted: ro, wo, rw, rwr, rww, const")]
+    UnknownAccessType(String),
+    #[error("PDOMapping must be 0 or 1, not {0:?}")]
+    BadPdoMapping(String),
+    #[error("key not known in this section (a CiA 306 object section takes ParameterName, ObjectType, DataType, AccessType, DefaultValue, PDOMapping, LowLimit, HighLimit, SubNumber, CompactSubObj, ObjFlags, ParameterValue, Denotation)")]
+    UnknownKey,
+    #[error("section is neither a CiA 306 section nor an object (index 1000..FFFF, sub-objects as 1018sub1)")]
+    UnknownSection,
+    #[error("object {0:04X} has a section but is in none of the object lists")]
+    NotListed(u16),
+    #[error("object {0:04X} is listed twice")]
+    ListedTwice(u16),
+    #[error("SupportedObjects says {declared} but {found} objects are listed")]
+    CountMismatch { declared: usize, found: usize },
+    #[error("SubNumber says {declared} but {found} sub-object sections exist")]
+    SubNumberMismatch { declared: usize, found: usize },
+    #[error("LowLimit {low} is above HighLimit {high}")]
+    LimitOrder { low: Value, high: Value },
+    #[error("DefaultValue {value} lies outside the limits {low}..{high}")]
+    DefaultOutsideLimits { value: Value, low: String, high: String },
+    #[error("{0:?} is not an expression this reader accepts: $NODEID, $NODEID+n or n+$NODEID, on integer types")]
+    BadNodeIdExpression(String),
+    #[error("a {0} object needs SubNumber or CompactSubObj")]
+    NoSubObjects(&'static str),
+}
+
+/// Reads an EDS or DCF file.
+pub fn load(path: &Path) -> Result<ObjectDictionary, EdsError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| EdsError {
+        file: file.clone(),
+        line: 0,
+        section: None,
+        key: None,
+        kind: EdsErrorKind::Io(e.to_string()),
+    })?;
+    parse(&text, &file)
+}
+
+const INFO_SECTIONS: &[&str] = &["FileInfo", "DeviceInfo", "DummyUsage", "Comments", "DeviceComissioning", "Tools"];
+const LIST_SECTIONS: &[&str] = &["MandatoryObjects", "OptionalObjects", "ManufacturerObjects"];
+const OBJECT_KEYS: &[&str] = &[
+    "ParameterName",
+    "ObjectType",
+    "DataType",
+    "AccessType",
+    "DefaultValue",
+    "PDOMapping",
+    "LowLimit",
+    "HighLimit",
+    "SubNumber",
+    "CompactSubObj",
+    "ObjFlags",
+    "ParameterValue",
+    "Denotation",
+];
+
+/// Reads EDS or DCF text; `file` names it in errors.
+pub fn parse(text: &str, file: &str) -> Result<ObjectDictionary, EdsError> {
+    let ini = IniFile::parse(text).map_err(|e| {
+        let line = match &e {
+            IniError::NotIni { line, .. }
+            | IniError::KeyOutsideSection { line, .. }
+            | IniError::DuplicateSection { line, .. }
+            | IniError::DuplicateKey { line, .. } => *line,
+        };
+        EdsError { file: file.to_string(), line, section: None, key: None, kind: EdsErrorKind::Syntax(e) }
+    })?;
+    Reader { file, ini: &ini }.read()
+}
+
+struct Reader<'a> {
+    file: &'a str,
+    ini: &'a IniFile,
+}
+
+/// How a section name is classified.
+enum SectionName {
+    Info,
+    List,
+    Object(u16),
+    Sub(u16, u8),
+    CompactNames(u16),
+    CompactValues(u16),
+}
+
+fn classify(name: &str) -> Option<SectionName> {
+    if INFO_SECTIONS.iter().any(|s| s.eq_ignore_ascii_case(name)) {
+        return Some(SectionName::Info);
+    }
+    if LIST_SECTIONS.iter().any(|s| s.eq_ignore_ascii_case(name)) {
+        return Some(SectionName::List);
+    }
+    if name.len() < 4 || !name.is_char_boundary(4) {
+        return None;
+    }
+    let (head, rest) = name.split_at(4);
+    let index = u16::from_str_radix(head, 16).ok().filter(|_| head.chars().all(|c| c.is_ascii_hexdigit()))?;
+    if index < 0x1000 {
+        return None;
+    }
+    let lower = rest.to_ascii_lowercase();
+    if lower.is_empty() {
+        Some(SectionName::Object(index))
+    } else if let Some(sub) = lower.strip_prefix("sub") {
+        let ok = !sub.is_empty() && sub.len() <= 2 && sub.chars().all(|c| c.is_ascii_hexdigit());
+        ok.then(|| SectionName::Sub(index, u8::from_str_radix(sub, 16).expect("hex")))
+    } else if lower == "name" {
+        Some(SectionName::CompactNames(index))
+    } else if lower == "value" || lower == "denotation" {
+        Some(SectionName::CompactValues(index))
+    } else {
+        None
+    }
+}
+
+impl<'a> Reader<'a> {
+    fn err(&self, section: &IniSection, key: Option<&str>, kind: EdsErrorKind) -> EdsError {
+        let line = key.and_then(|k| section.get(k)).map(|e| e.line).unwrap_or(section.line);
+        EdsError {
+            file: self.file.to_string(),
+            line,
+            section: Some(section.name.clone()),
+            key: key.map(str::to_string),
+            kind,
+        }
+    }
+
+    fn read(&self) -> Result<ObjectDictionary, EdsError> {
+        let listed = self.object_lists()?;
+        let mut subs: HashMap<u16, Vec<(u8, &IniSection)>> = HashMap::new();
+        for section in &self.ini.sections {
+            match classify(&section.name) {
+                None => return Err(self.err(section, None, EdsErrorKind::UnknownSection)),
+                Some(SectionName::Object(index) | SectionName::CompactNames(index) | SectionName::CompactValues(index))
+                    if !listed.contains_key(&index) =>
+                {
+                    return Err(self.err(section, None, EdsErrorKind::NotListed(index)));
+                }
+                Some(SectionName::Sub(index, sub)) => subs.entry(index).or_default().push((sub, section)),
+                _ => {}
+            }
+        }
+        let mut objects = BTreeMap::new();
+        for (&index, &(list_section, list_key)) in &listed {
+            let Some(section) = self.ini.section(&format!("{index:04X}")) else {
+                let list = self.ini.section(list_section).expect("listed from it");
+                return Err(self.err(list, Some(list_key.as_str()), EdsErrorKind::MissingSection(format!("{index:04X}"))));
+            };
+            let object = self.object(index, section, subs.remove(&index).unwrap_or_default())?;
+            objects.insert(index, object);
+        }
+        if let Some((index, list)) = subs.into_iter().next() {
+            let section = list[0].1;
+            return Err(self.err(section, None, EdsErrorKind::MissingSection(format!("{index:04X}"))));
+        }
+        Ok(ObjectDictionary { device: self.device_info()?, node_id: self.commissioned_node_id()?, objects })
+    }
+
+    /// Index -> (list section, key) for every object the lists name.
+    fn object_lists(&self) -> Result<BTreeMap<u16, (&'static str, &'a String)>, EdsError> {
+        let mut listed = BTreeMap::new();
+        for &name in LIST_SECTIONS {
+            let Some(section) = self.ini.section(name) else { continue };
+            let declared = self.integer(section, "SupportedObjects")?.unwrap_or(0) as usize;
+            let mut found = 0;
+            for entry in &section.entries {
+                if entry.key.eq_ignore_ascii_case("SupportedObjects") {
+                    continue;
+                }
+                let n = parse_integer(&entry.key).ok().filter(|&n| n >= 1 && n as usize <= declared.max(1));
+                if n.is_none() {
+                    return Err(self.err(section, Some(&entry.key), EdsErrorKind::UnknownKey));
+                }
+                let index = self.integer(section, &entry.key)?.expect("present");
+                let index = u16::try_from(index).map_err(|_| {
+                    self.err(
+                        section,
+                        Some(&entry.key),
+                        EdsErrorKind::BadValue(ValueError::DoesNotFit { text: entry.value.clone(), data_type: DataType::Unsigned16 }),
+                    )
+                })?;
+                if listed.insert(index, (name, &entry.key)).is_some() {
+                    return Err(self.err(section, Some(&entry.key), EdsErrorKind::ListedTwice(index)));
+                }
+                found += 1;
+            }
+            if found != declared {
+                return Err(self.err(section, Some("SupportedObjects"), EdsErrorKind::CountMismatch { declared, found }));
+            }
+        }
+        Ok(listed)
+    }
+
+    fn integer(&self, section: &IniSection, key: &str) -> Result<Option<i128>, EdsError> {
+        let Some(e) = section.get(key) else { return Ok(None) };
+        parse_integer(&e.value).map(Some).map_err(|v| self.err(section, Some(key), EdsErrorKind::BadValue(v)))
+    }
+
+    fn u32_key(&self, section: &IniSection, key: &str) -> Result<Option<u32>, EdsError> {
+        match self.integer(section, key)? {
+            None => Ok(None),
+            Some(v) => u32::try_from(v).map(Some).map_err(|_| {
+                let text = section.get(key).expect("present").value.clone();
+                self.err(section, Some(key), EdsErrorKind::BadValue(ValueError::DoesNotFit { text, data_type: DataType::Unsigned32 }))
+            }),
+        }
+    }
+
+    fn required<'s>(&self, section: &'s IniSection, key: &str) -> Result<&'s str, EdsError> {
+        section.get(key).map(|e| e.value.as_str()).ok_or_else(|| self.err(section, Some(key), EdsErrorKind::MissingKey))
+    }
+
+    fn device_info(&self) -> Result<DeviceInfo, EdsError> {
+        let Some(s) = self.ini.section("DeviceInfo") else { return Ok(DeviceInfo::default()) };
+        let text = |k: &str| s.get(k).map(|e| e.value.clone()).unwrap_or_default();
+        Ok(DeviceInfo {
+            vendor_name: text("VendorName"),
+            vendor_number: self.u32_key(s, "VendorNumber")?,
+            product_name: text("ProductName"),
+            product_number: self.u32_key(s, "ProductNumber")?,
+            revision_number: self.u32_key(s, "RevisionNumber")?,
+        })
+    }
+
+    fn commissioned_node_id(&self) -> Result<Option<u8>, EdsError> {
+        let Some(s) = self.ini.section("DeviceComissioning") else { return Ok(None) };
+        match self.integer(s, "NodeID")? {
+            None => Ok(None),
+            Some(v) if (1..=127).contains(&v) => Ok(Some(v as u8)),
+            Some(_) => Err(self.err(
+                s,
+                Some("NodeID"),
+                EdsErrorKind::BadValue(ValueError::Malformed { text: s.get("NodeID").expect("present").value.clone(), expected: "a node id 1..127" }),
+            )),
+        }
+    }
+
+    fn check_keys(&self, section: &IniSection) -> Result<(), EdsError> {
+        for e in &section.entries {
+            if !OBJECT_KEYS.iter().any(|k| k.eq_ignore_ascii_case(&e.key)) {
+                return Err(self.err(section, Some(&e.key), EdsErrorKind::UnknownKey));
+            }
+        }
+        Ok(())
+    }
+
+    fn object(&self, index: u16, section: &IniSection, mut subs: Vec<(u8, &IniSection)>) -> Result<Object, EdsError> {
+        self.check_keys(section)?;
+        let name = self.required(section, "ParameterName")?.to_string();
+        let kind = match self.integer(section, "ObjectType")?.unwrap_or(0x7) {
+            0x7 => ObjectKind::Var,
+            0x8 => ObjectKind::Array,
+            0x9 => ObjectKind::Record,
+            0x2 => ObjectKind::Domain,
+            other => return Err(self.err(section, Some("ObjectType"), EdsErrorKind::UnknownObjectType(other.clamp(0, 0xFFFF) as u16))),
+        };
+        let mut entries = BTreeMap::new();
+        match kind {
+            ObjectKind::Var | ObjectKind::Domain => {
+                let entry = self.entry(ObjectIndex::new(index, 0), section, &name, kind == ObjectKind::Domain)?;
+                entries.insert(0, entry);
+            }
+            ObjectKind::Array | ObjectKind::Record => {
+                let label = if kind == ObjectKind::Array { "ARRAY" } else { "RECORD" };
+                if let Some(n) = self.integer(section, "CompactSubObj")?.filter(|&n| n > 0) {
+                    entries = self.compact(index, section, &name, n)?;
+                } else if let Some(declared) = self.integer(section, "SubNumber")? {
+                    subs.sort_by_key(|(s, _)| *s);
+                    if declared as usize != subs.len() {
+                        return Err(self.err(
+                            section,
+                            Some("SubNumber"),
+                            EdsErrorKind::SubNumberMismatch { declared: declared.max(0) as usize, found: subs.len() },
+                        ));
+                    }
+                    for (sub, s) in subs {
+                        self.check_keys(s)?;
+                        let sub_name = self.required(s, "ParameterName")?.to_string();
+                        entries.insert(sub, self.entry(ObjectIndex::new(index, sub), s, &sub_name, false)?);
+                    }
+                } else {
+                    return Err(self.err(section, None, EdsErrorKind::NoSubObjects(label)));
+                }
+            }
+        }
+        Ok(Object { index, name, kind, entries })
+    }
+
+    fn data_type(&self, section: &IniSection, domain: bool) -> Result<DataType, EdsError> {
+        if domain && section.get("DataType").is_none() {
+            return Ok(DataType::Domain);
+        }
+        self.required(section, "DataType")?;
+        let code = self.integer(section, "DataType")?.expect("present");
+        let code16 = u16::try_from(code).unwrap_or(u16::MAX);
+        DataType::from_code(code16).ok_or_else(|| self.err(section, Some("DataType"), EdsErrorKind::UnknownDataType(code16)))
+    }
+
+    fn access(&self, section: &IniSection) -> Result<Access, EdsError> {
+        let text = self.required(section, "AccessType")?;
+        Access::parse(text).ok_or_else(|| self.err(section, Some("AccessType"), EdsErrorKind::UnknownAccessType(text.to_string())))
+    }
+
+    fn pdo_mapping(&self, section: &IniSection) -> Result<bool, EdsError> {
+        match section.get("PDOMapping").map(|e| e.value.trim()) {
+            None | Some("0") => Ok(false),
+            Some("1") => Ok(true),
+            Some(other) => Err(self.err(section, Some("PDOMapping"), EdsErrorKind::BadPdoMapping(other.to_string()))),
+        }
+    }
+
+    fn value_expr(&self, section: &IniSection, key: &str, data_type: DataType) -> Result<Option<ValueExpr>, EdsError> {
+        let Some(e) = section.get(key) else { return Ok(None) };
+        let text = e.value.trim();
+        if text.is_empty() && data_type.is_numeric() {
+            return Ok(None);
+        }
+        let bad = |kind| self.err(section, Some(key), kind);
+        if text.to_ascii_uppercase().contains("$NODEID") {
+            if data_type.integer_range().is_none() {
+                return Err(bad(EdsErrorKind::BadNodeIdExpression(text.to_string())));
+            }
+            let compact: String = text.chars().filter(|c| !c.is_whitespace()).collect();
+            let upper = compact.to_ascii_uppercase();
+            let offset = if upper == "$NODEID" {
+                "0".to_string()
+            } else if let Some(rest) = upper.strip_prefix("$NODEID+") {
+                rest.to_string()
+            } else if let Some(rest) = upper.strip_suffix("+$NODEID") {
+                rest.to_string()
+            } else {
+                return Err(bad(EdsErrorKind::BadNodeIdExpression(text.to_string())));
+            };
+            let offset = offset.replace("0X", "0x");
+            let value = data_type.parse_value(&offset).map_err(|_| bad(EdsErrorKind::BadNodeIdExpression(text.to_string())))?;
+            return Ok(Some(ValueExpr { value, plus_node_id: true }));
+        }
+        let value = data_type.parse_value(text).map_err(|v| bad(EdsErrorKind::BadValue(v)))?;
+        Ok(Some(ValueExpr { value, plus_node_id: false }))
+    }
+
+    fn limit(&self, section: &IniSection, key: &str, data_type: DataType) -> Result<Option<Value>, EdsError> {
+        match self.value_expr(section, key, data_type)? {
+            Some(ValueExpr { plus_node_id: true, value }) => {
+                Err(self.err(section, Some(key), EdsErrorKind::BadNodeIdExpression(format!("$NODEID+{value}"))))
+            }
+            other => Ok(other.map(|e| e.value)),
+        }
+    }
+
+    fn entry(&self, index: ObjectIndex, section: &IniSection, name: &str, domain: bool) -> Result<Entry, EdsError> {
+        let data_type = self.data_type(section, domain)?;
+        let access = self.access(section)?;
+        let pdo_mappable = self.pdo_mapping(section)?;
+        let default = self.value_expr(section, "DefaultValue", data_type)?;
+        let parameter_value = self.value_expr(section, "ParameterValue", data_type)?;
+        let low = self.limit(section, "LowLimit", data_type)?;
+        let high = self.limit(section, "HighLimit", data_type)?;
+        if let (Some(l), Some(h)) = (&low, &high) {
+            if l.numeric_cmp(h) == Some(std::cmp::Ordering::Greater) {
+                return Err(self.err(section, Some("LowLimit"), EdsErrorKind::LimitOrder { low: l.clone(), high: h.clone() }));
+            }
+        }
+        let entry = Entry { index, name: name.to_string(), data_type, access, default, pdo_mappable, low, high, parameter_value };
+        for key in ["DefaultValue", "ParameterValue"] {
+            let expr = if key == "DefaultValue" { &entry.default } else { &entry.parameter_value };
+            if let Some(ValueExpr { value, plus_node_id: false }) = expr {
+                if entry.check(value).is_err() {
+                    let show = |v: &Option<Value>| v.as_ref().map(|v| v.to_string()).unwrap_or_default();
+                    return Err(self.err(
+                        section,
+                        Some(key),
+                        EdsErrorKind::DefaultOutsideLimits { value: value.clone(), low: show(&entry.low), high: show(&entry.high) },
+                    ));
+                }
+            }
+        }
+        Ok(entry)
+    }
+
+    /// CompactSubObj=n: sub 0 holds n, subs 1..n share the object's type, access and mapping.
+    fn compact(&self, index: u16, section: &IniSection, name: &str, n: i128) -> Result<BTreeMap<u8, Entry>, EdsError> {
+        if n > 254 {
+            return Err(self.err(
+                section,
+                Some("CompactSubObj"),
+                EdsErrorKind::BadValue(ValueError::DoesNotFit { text: n.to_string(), data_type: DataType::Unsigned8 }),
+            ));
+        }
+        let mut entries = BTreeMap::new();
+        entries.insert(
+            0,
+            Entry {
+                index: ObjectIndex::new(index, 0),
+                name: "Number of entries".to_string(),
+                data_type: DataType::Unsigned8,
+                access: Access::ReadOnly,
+                default: Some(ValueExpr { value: Value::Unsigned(n as u64), plus_node_id: false }),
+                pdo_mappable: false,
+                low: None,
+                high: None,
+                parameter_value: None,
+            },
+        );
+        let names = self.ini.section(&format!("{index:04X}Name"));
+        let values = self.ini.section(&format!("{index:04X}Value"));
+        for sub in 1..=n as u8 {
+            let mut entry = self.entry(ObjectIndex::new(index, sub), section, name, false)?;
+            entry.name = names
+                .and_then(|s| s.get(&sub.to_string()))
+                .map(|e| e.value.clone())
+                .unwrap_or_else(|| format!("{name} {sub}"));
+            if let Some(vs) = values {
+                if let Some(v) = self.value_expr(vs, &sub.to_string(), entry.data_type)? {
+                    if !v.plus_node_id && entry.check(&v.value).is_err() {
+                        let show = |l: &Option<Value>| l.as_ref().map(|l| l.to_string()).unwrap_or_default();
+                        return Err(self.err(
+                            vs,
+                            Some(&sub.to_string()),
+                            EdsErrorKind::DefaultOutsideLimits { value: v.value, low: show(&entry.low), high: show(&entry.high) },
+                        ));
+                    }
+                    entry.default = Some(v);
+                }
+            }
+            entries.insert(sub, entry);
+        }
+        Ok(entries)
+    }
+}
+
+#[cfg(test)]
+mod tests;
