@@ -1,6 +1,9 @@
 //! morphd: commissioning and supervision of the four maxon EPOS2 drives of a morphing
 //! wing over CANopen. See ARCHITECTURE.md for the map of this crate.
 
+// Errors carry the file, line, key and offending value for the user; they are on cold paths.
+#![allow(clippy::result_large_err)]
+
 pub mod canopen;
 pub mod cli;
 pub mod config;

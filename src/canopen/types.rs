@@ -41,9 +41,9 @@ impl TryFrom<i64> for NodeId {
 impl FromStr for NodeId {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let value = crate::od::value::parse_integer(s)
-            .map_err(|e| format!("node id {s:?}: {e}"))?;
-        let value = i64::try_from(value).map_err(|_| format!("node id {s:?} is out of range: a CANopen node id is 1..=127"))?;
+        let value = crate::od::value::parse_integer(s).map_err(|e| format!("node id {s:?}: {e}"))?;
+        let value =
+            i64::try_from(value).map_err(|_| format!("node id {s:?} is out of range: a CANopen node id is 1..=127"))?;
         NodeId::try_from(value).map_err(|e| e.to_string())
     }
 }
@@ -97,11 +97,7 @@ impl CobId {
 impl TryFrom<u32> for CobId {
     type Error = CobIdError;
     fn try_from(value: u32) -> Result<Self, Self::Error> {
-        if value <= 0x7FF {
-            Ok(CobId(value as u16))
-        } else {
-            Err(CobIdError { value })
-        }
+        if value <= 0x7FF { Ok(CobId(value as u16)) } else { Err(CobIdError { value }) }
     }
 }
 

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::ConfigArg;
-use crate::gains::{gain_table, table::describe_out_of_range, GainRow};
+use crate::gains::{GainRow, gain_table, table::describe_out_of_range};
 
 #[derive(Debug, clap::Args)]
 pub struct GainsArgs {
@@ -41,7 +41,9 @@ pub fn run(args: &GainsArgs) -> anyhow::Result<ExitCode> {
     for r in rows.iter().filter(|r| !r.in_range) {
         eprintln!("error: {}", describe_out_of_range(r));
     }
-    eprintln!("error: nothing would be written to a drive: a gain is never clamped. Change the gains or the factors in the configuration.");
+    eprintln!(
+        "error: nothing would be written to a drive: a gain is never clamped. Change the gains or the factors in the configuration."
+    );
     Ok(ExitCode::from(EXIT_OUT_OF_RANGE))
 }
 

@@ -9,7 +9,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "morphd", version, about = "Commission and supervise the four EPOS2 drives of a morphing wing over CANopen")]
+#[command(
+    name = "morphd",
+    version,
+    about = "Commission and supervise the four EPOS2 drives of a morphing wing over CANopen"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,

@@ -19,6 +19,12 @@ impl fmt::Display for ConfigError {
     }
 }
 
+/// `[motor]  # comment` -> `motor`; `[[drives]]` -> `drives`.
+fn header_name(line: &str) -> String {
+    let inner = line.trim_start_matches('[');
+    inner.split(']').next().unwrap_or("").trim().to_string()
+}
+
 /// Maps byte offsets of one source text to lines and columns, and finds the key there.
 pub struct SourceMap<'a> {
     pub file: &'a str,
@@ -47,14 +53,9 @@ impl<'a> SourceMap<'a> {
         let line_start = self.text[..offset].rfind('\n').map(|i| i + 1).unwrap_or(0);
         let line_end = self.text[offset..].find('\n').map(|i| offset + i).unwrap_or(self.text.len());
         let line = self.text[line_start..line_end].trim();
-        let table = self.text[..line_start]
-            .lines()
-            .rev()
-            .map(str::trim)
-            .find(|l| l.starts_with('['))
-            .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+        let table = self.text[..line_start].lines().rev().map(str::trim).find(|l| l.starts_with('[')).map(header_name);
         if line.starts_with('[') {
-            return line.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+            return header_name(line);
         }
         let key = line.split_once('=').map(|(k, _)| k.trim().to_string());
         match (table, key) {

@@ -1,0 +1,134 @@
+//! Configuration: the shipped files load, and every kind of bad input names file, line and key.
+
+use super::*;
+
+fn bad(edit: impl Fn(&str) -> String) -> ConfigError {
+    let text = edit(WING_TOML);
+    parse(&text, "bad.toml", None).expect_err("must be refused")
+}
+
+fn line_of(text: &str, needle: &str) -> usize {
+    text.lines().position(|l| l.contains(needle)).expect("needle in text") + 1
+}
+
+#[test]
+fn builtin_config_loads_with_the_papers_motor() {
+    let c = builtin();
+    assert_eq!(c.drives.len(), 4);
+    assert_eq!(c.motor.resistance_ohm, 1.715);
+    assert_eq!(c.motor.inductance_h, 0.935e-3);
+    assert_eq!(c.motor.torque_constant_nm_per_a, 0.024);
+    assert_eq!(c.motor.inertia_kg_m2, 3.5e-6);
+    assert_eq!(c.motor.friction_nm_s_per_rad, 3e-6);
+    assert_eq!(c.drives[0].travel_min_mm, -3.0);
+    assert_eq!(c.drives[3].travel_max_mm, 3.0);
+    assert_eq!(c.drives.iter().map(|d| d.chord_percent).collect::<Vec<_>>(), [32.0, 48.0, 32.0, 48.0]);
+    assert_eq!(c.supervision.flight_cases, FlightCaseSource::BuiltIn);
+    assert_eq!(c.supervision.neighbours.len(), 4);
+    assert_eq!(c.network.heartbeat_period.as_millis(), 100);
+    assert_eq!(c.factors, crate::gains::Factors::default());
+}
+
+#[test]
+fn paper_gains_config_loads() {
+    let c = load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper-gains.toml"))).unwrap();
+    match c.supervision.flight_cases {
+        FlightCaseSource::File(p) => assert!(p.ends_with("configs/flight-cases.csv"), "{p:?}"),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn missing_key_is_named() {
+    let e = bad(|t| t.replace("inductance_h = 0.935e-3", ""));
+    assert_eq!(e.key, "motor.inductance_h", "{e}");
+    assert_eq!(e.file, "bad.toml");
+    assert_eq!(e.line, line_of(WING_TOML, "[motor]"));
+    assert!(e.to_string().contains("missing field"), "{e}");
+}
+
+#[test]
+fn unknown_key_is_refused() {
+    let e = bad(|t| t.replace("supply_v = 24.0", "supply_v = 24.0\ncolour = \"red\""));
+    assert_eq!(e.key, "motor.colour", "{e}");
+    assert_eq!(e.line, line_of(WING_TOML, "supply_v = 24.0") + 1);
+    assert!(e.message.contains("unknown field"), "{e}");
+}
+
+#[test]
+fn negative_resistance_is_refused() {
+    let e = bad(|t| t.replace("resistance_ohm = 1.715", "resistance_ohm = -1.715"));
+    assert_eq!(e.key, "motor.resistance_ohm");
+    assert_eq!(e.line, line_of(WING_TOML, "resistance_ohm = 1.715"));
+    assert!(e.message.contains("positive"), "{e}");
+}
+
+#[test]
+fn node_id_out_of_range() {
+    for id in ["0", "128"] {
+        let e = bad(|t| t.replacen("node_id = 1", &format!("node_id = {id}"), 1));
+        assert_eq!(e.key, "drives[1].node_id", "{e}");
+        assert!(e.message.contains("1..=127"), "{e}");
+        assert_eq!(e.line, line_of(WING_TOML, "node_id = 1"));
+    }
+}
+
+#[test]
+fn two_drives_on_one_node_id() {
+    let e = bad(|t| t.replacen("node_id = 2", "node_id = 1", 1));
+    assert_eq!(e.key, "drives[2].node_id", "{e}");
+    assert!(e.message.contains("already used by drive \"act1\""), "{e}");
+}
+
+#[test]
+fn wrong_type_names_the_key() {
+    let e = bad(|t| t.replace("bitrate = 1_000_000", "bitrate = \"fast\""));
+    assert_eq!(e.key, "bus.bitrate", "{e}");
+    let e = bad(|t| t.replace("bitrate = 1_000_000", "bitrate = 999"));
+    assert!(e.message.contains("not a CANopen bit rate"), "{e}");
+}
+
+#[test]
+fn other_semantic_refusals() {
+    let cases: &[(&str, &str, &str)] = &[
+        ("interface = \"can0\"", "interface = \"a/b\"", "bus.interface"),
+        ("heartbeat_period_ms = 100", "heartbeat_period_ms = 70000", "network.heartbeat_period_ms"),
+        ("bandwidth_rad_s = 1500.0", "bandwidth_rad_s = 0.0", "gains.current.bandwidth_rad_s"),
+        ("bandwidth_rad_s = 1500.0", "kp = 1.0", "gains.current.kp"),
+        ("current_p = 3.91e-3", "current_p = -1.0", "gains.factors.current_p"),
+        ("travel_mm_per_rev = 0.5", "travel_mm_per_rev = 0.0", "mechanism.travel_mm_per_rev"),
+        ("[\"act1\", \"act2\"]", "[\"act1\", \"act9\"]", "supervision.neighbours"),
+        (
+            "lvdt = { offset_mv = 2500.0, mv_per_mm = 500.0 }",
+            "lvdt = { offset_mv = 2500.0, mv_per_mm = 0.0 }",
+            "drives[1].lvdt.mv_per_mm",
+        ),
+        ("name = \"act2\"", "name = \"act1\"", "drives[2].name"),
+    ];
+    for (from, to, key) in cases {
+        let e = bad(|t| t.replacen(from, to, 1));
+        assert_eq!(&e.key, key, "{from} -> {to}: {e}");
+    }
+}
+
+#[test]
+fn exactly_four_drives() {
+    let cut = WING_TOML.rfind("[[drives]]").unwrap();
+    let e = parse(&WING_TOML[..cut], "bad.toml", None).unwrap_err();
+    assert_eq!(e.key, "drives");
+    assert!(e.message.contains("exactly four"), "{e}");
+}
+
+#[test]
+fn travel_limits_must_be_ordered() {
+    let e = bad(|t| {
+        t.replacen("chord_percent = 32.0", "chord_percent = 32.0\ntravel_min_mm = 2.0\ntravel_max_mm = 1.0", 1)
+    });
+    assert_eq!(e.key, "drives[1].travel_min_mm", "{e}");
+}
+
+#[test]
+fn unreadable_file_is_an_error() {
+    let e = load(std::path::Path::new("/nonexistent/morphd.toml")).unwrap_err();
+    assert!(e.to_string().starts_with("/nonexistent/morphd.toml:0:0:"), "{e}");
+}

@@ -77,7 +77,8 @@ impl Validator<'_> {
             network: self.network(&raw.network)?,
             identity: Identity {
                 vendor_id: self.int_in(&raw.drive.vendor_id, "drive.vendor_id", 0, u32::MAX as i64, "")? as u32,
-                product_code: self.int_in(&raw.drive.product_code, "drive.product_code", 0, u32::MAX as i64, "")? as u32,
+                product_code: self.int_in(&raw.drive.product_code, "drive.product_code", 0, u32::MAX as i64, "")?
+                    as u32,
             },
             eds: match &raw.drive.eds {
                 None => None,
@@ -85,7 +86,11 @@ impl Validator<'_> {
             },
             motor: self.motor(&raw.motor)?,
             mechanism: Mechanism {
-                travel_mm_per_rev: self.positive(&raw.mechanism.travel_mm_per_rev, "mechanism.travel_mm_per_rev", "mm")?,
+                travel_mm_per_rev: self.positive(
+                    &raw.mechanism.travel_mm_per_rev,
+                    "mechanism.travel_mm_per_rev",
+                    "mm",
+                )?,
                 encoder_counts_per_rev: self.int_in(
                     &raw.mechanism.encoder_counts_per_rev,
                     "mechanism.encoder_counts_per_rev",
@@ -120,11 +125,21 @@ impl Validator<'_> {
         let name = b.interface.get_ref();
         // Linux interface names are at most 15 bytes (IFNAMSIZ - 1), without '/' or blanks.
         if name.is_empty() || name.len() > 15 || name.contains(['/', ' ', '\t']) {
-            return Err(self.err(&b.interface, "bus.interface", format!("{name:?} is not a Linux interface name (1..15 characters, no '/' or blanks), e.g. can0, vcan0")));
+            return Err(self.err(
+                &b.interface,
+                "bus.interface",
+                format!(
+                    "{name:?} is not a Linux interface name (1..15 characters, no '/' or blanks), e.g. can0, vcan0"
+                ),
+            ));
         }
         let rate = *b.bitrate.get_ref();
         if !BITRATES.contains(&rate) {
-            return Err(self.err(&b.bitrate, "bus.bitrate", format!("{rate} bit/s is not a CANopen bit rate; accepted: {BITRATES:?}")));
+            return Err(self.err(
+                &b.bitrate,
+                "bus.bitrate",
+                format!("{rate} bit/s is not a CANopen bit rate; accepted: {BITRATES:?}"),
+            ));
         }
         Ok(Bus { interface: name.clone(), bitrate: rate as u32 })
     }
@@ -133,7 +148,13 @@ impl Validator<'_> {
         Ok(Network {
             // 0x1017 is UNSIGNED16 ms; 0 would switch the heartbeat off, which supervision needs.
             heartbeat_period: self.ms(&n.heartbeat_period_ms, "network.heartbeat_period_ms", 65535)?,
-            heartbeat_loss_factor: self.int_in(&n.heartbeat_loss_factor, "network.heartbeat_loss_factor", 1, 100, "periods")? as u32,
+            heartbeat_loss_factor: self.int_in(
+                &n.heartbeat_loss_factor,
+                "network.heartbeat_loss_factor",
+                1,
+                100,
+                "periods",
+            )? as u32,
             boot_timeout: self.ms(&n.boot_timeout_ms, "network.boot_timeout_ms", 600_000)?,
             sync_period: self.ms(&n.sync_period_ms, "network.sync_period_ms", 65_535)?,
             sdo_timeout: self.ms(&n.sdo_timeout_ms, "network.sdo_timeout_ms", 60_000)?,
@@ -145,19 +166,37 @@ impl Validator<'_> {
         Ok(Motor {
             resistance_ohm: self.positive(&m.resistance_ohm, "motor.resistance_ohm", "ohm")?,
             inductance_h: self.positive(&m.inductance_h, "motor.inductance_h", "H")?,
-            torque_constant_nm_per_a: self.positive(&m.torque_constant_nm_per_a, "motor.torque_constant_nm_per_a", "N m/A")?,
+            torque_constant_nm_per_a: self.positive(
+                &m.torque_constant_nm_per_a,
+                "motor.torque_constant_nm_per_a",
+                "N m/A",
+            )?,
             back_emf_v_s_per_rad: self.positive(&m.back_emf_v_s_per_rad, "motor.back_emf_v_s_per_rad", "V s/rad")?,
             inertia_kg_m2: self.positive(&m.inertia_kg_m2, "motor.inertia_kg_m2", "kg m^2")?,
-            friction_nm_s_per_rad: self.non_negative(&m.friction_nm_s_per_rad, "motor.friction_nm_s_per_rad", "N m s/rad")?,
+            friction_nm_s_per_rad: self.non_negative(
+                &m.friction_nm_s_per_rad,
+                "motor.friction_nm_s_per_rad",
+                "N m s/rad",
+            )?,
             supply_v: self.positive(&m.supply_v, "motor.supply_v", "V")?,
             pole_pairs: self.int_in(&m.pole_pairs, "motor.pole_pairs", 1, 255, "")? as u8,
-            continuous_current_ma: self.int_in(&m.continuous_current_ma, "motor.continuous_current_ma", 1, 65535, "mA")? as u16,
+            continuous_current_ma: self.int_in(
+                &m.continuous_current_ma,
+                "motor.continuous_current_ma",
+                1,
+                65535,
+                "mA",
+            )? as u16,
             max_current_ma: self.int_in(&m.max_current_ma, "motor.max_current_ma", 1, 65535, "mA")? as u16,
             max_speed_rpm: self.int_in(&m.max_speed_rpm, "motor.max_speed_rpm", 1, u32::MAX as i64, "rpm")? as u32,
             thermal_time_constant_s: {
                 let t = self.positive(&m.thermal_time_constant_s, "motor.thermal_time_constant_s", "s")?;
                 if !(0.1..=6553.5).contains(&t) {
-                    return Err(self.err(&m.thermal_time_constant_s, "motor.thermal_time_constant_s", format!("{t} s is out of range: accepted 0.1..=6553.5 s (0x6410:05 is in 0.1 s)")));
+                    return Err(self.err(
+                        &m.thermal_time_constant_s,
+                        "motor.thermal_time_constant_s",
+                        format!("{t} s is out of range: accepted 0.1..=6553.5 s (0x6410:05 is in 0.1 s)"),
+                    ));
                 }
                 t
             },
@@ -177,12 +216,20 @@ impl Validator<'_> {
                 forbid(&g.ki, "ki", "method = \"imc\" derives ki; remove it or use method = \"explicit\"")?;
                 forbid(&g.kd, "kd", "method = \"imc\" has no kd; remove it or use method = \"explicit\"")?;
                 let Some(w) = &g.bandwidth_rad_s else {
-                    return Err(self.err(&g.method, &format!("{key}.bandwidth_rad_s"), "method = \"imc\" needs bandwidth_rad_s (the closed-loop bandwidth w_c in rad/s)"));
+                    return Err(self.err(
+                        &g.method,
+                        &format!("{key}.bandwidth_rad_s"),
+                        "method = \"imc\" needs bandwidth_rad_s (the closed-loop bandwidth w_c in rad/s)",
+                    ));
                 };
                 Ok(LoopSpec::Imc { bandwidth_rad_s: self.positive(w, &format!("{key}.bandwidth_rad_s"), "rad/s")? })
             }
             RawMethod::Explicit => {
-                forbid(&g.bandwidth_rad_s, "bandwidth_rad_s", "method = \"explicit\" takes kp, ki (and kd for position), not a bandwidth")?;
+                forbid(
+                    &g.bandwidth_rad_s,
+                    "bandwidth_rad_s",
+                    "method = \"explicit\" takes kp, ki (and kd for position), not a bandwidth",
+                )?;
                 if !allow_d {
                     forbid(&g.kd, "kd", "this loop is PI: an EPOS2 has no D gain for it")?;
                 }
@@ -193,7 +240,11 @@ impl Validator<'_> {
                     v.as_ref().map(|v| self.finite(v, &format!("{key}.{name}"))).unwrap_or(Ok(0.0))
                 };
                 if !allow_d && g.ki.is_none() {
-                    return Err(self.err(&g.method, &format!("{key}.ki"), "method = \"explicit\" needs ki for a PI loop"));
+                    return Err(self.err(
+                        &g.method,
+                        &format!("{key}.ki"),
+                        "method = \"explicit\" needs ki for a PI loop",
+                    ));
                 }
                 Ok(LoopSpec::Explicit {
                     kp: self.finite(kp, &format!("{key}.kp"))?,
@@ -231,7 +282,11 @@ impl Validator<'_> {
             velocity_rpm: u(&p.velocity_rpm, "velocity_rpm", "rpm")?,
             acceleration_rpm_s: u(&p.acceleration_rpm_s, "acceleration_rpm_s", "rpm/s")?,
             deceleration_rpm_s: u(&p.deceleration_rpm_s, "deceleration_rpm_s", "rpm/s")?,
-            quick_stop_deceleration_rpm_s: u(&p.quick_stop_deceleration_rpm_s, "quick_stop_deceleration_rpm_s", "rpm/s")?,
+            quick_stop_deceleration_rpm_s: u(
+                &p.quick_stop_deceleration_rpm_s,
+                "quick_stop_deceleration_rpm_s",
+                "rpm/s",
+            )?,
             max_following_error_counts: u(&p.max_following_error_counts, "max_following_error_counts", "counts")?,
         })
     }
@@ -243,12 +298,20 @@ impl Validator<'_> {
             let find = |n: &String| {
                 by_name.get(n.as_str()).copied().ok_or_else(|| {
                     let names: Vec<&str> = drives.iter().map(|d| d.name.as_str()).collect();
-                    self.err(&s.neighbours, "supervision.neighbours", format!("{n:?} is not a drive name; the drives are {names:?}"))
+                    self.err(
+                        &s.neighbours,
+                        "supervision.neighbours",
+                        format!("{n:?} is not a drive name; the drives are {names:?}"),
+                    )
                 })
             };
             let (ia, ib) = (find(a)?, find(b)?);
             if ia == ib {
-                return Err(self.err(&s.neighbours, "supervision.neighbours", format!("{a:?} cannot be its own neighbour")));
+                return Err(self.err(
+                    &s.neighbours,
+                    "supervision.neighbours",
+                    format!("{a:?} cannot be its own neighbour"),
+                ));
             }
             neighbours.push((ia, ib));
         }
@@ -259,36 +322,64 @@ impl Validator<'_> {
         };
         Ok(Supervision {
             flight_cases,
-            max_neighbour_difference_mm: self.positive(&s.max_neighbour_difference_mm, "supervision.max_neighbour_difference_mm", "mm")?,
+            max_neighbour_difference_mm: self.positive(
+                &s.max_neighbour_difference_mm,
+                "supervision.max_neighbour_difference_mm",
+                "mm",
+            )?,
             neighbours,
         })
     }
 
     fn drives(&self, list: &Spanned<Vec<RawDrive>>) -> R<Vec<Drive>> {
         if list.get_ref().len() != 4 {
-            return Err(self.err(list, "drives", format!("{} [[drives]] tables given: the wing has exactly four actuators", list.get_ref().len())));
+            return Err(self.err(
+                list,
+                "drives",
+                format!("{} [[drives]] tables given: the wing has exactly four actuators", list.get_ref().len()),
+            ));
         }
         let mut out: Vec<Drive> = Vec::new();
         for (i, d) in list.get_ref().iter().enumerate() {
             let key = |k: &str| format!("drives[{}].{k}", i + 1);
             let name = d.name.get_ref().trim().to_string();
             if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-                return Err(self.err(&d.name, &key("name"), format!("{name:?} is not accepted: use letters, digits, '-' and '_'")));
+                return Err(self.err(
+                    &d.name,
+                    &key("name"),
+                    format!("{name:?} is not accepted: use letters, digits, '-' and '_'"),
+                ));
             }
-            let node_id = NodeId::try_from(*d.node_id.get_ref()).map_err(|e| self.err(&d.node_id, &key("node_id"), e.to_string()))?;
+            let node_id = NodeId::try_from(*d.node_id.get_ref())
+                .map_err(|e| self.err(&d.node_id, &key("node_id"), e.to_string()))?;
             if let Some(other) = out.iter().find(|o| o.node_id == node_id) {
-                return Err(self.err(&d.node_id, &key("node_id"), format!("node id {node_id} is already used by drive {:?}: every drive needs its own node id", other.name)));
+                return Err(self.err(
+                    &d.node_id,
+                    &key("node_id"),
+                    format!(
+                        "node id {node_id} is already used by drive {:?}: every drive needs its own node id",
+                        other.name
+                    ),
+                ));
             }
             if out.iter().any(|o| o.name == name) {
                 return Err(self.err(&d.name, &key("name"), format!("drive name {name:?} is used twice")));
             }
             let chord = self.positive(&d.chord_percent, &key("chord_percent"), "% of chord")?;
             if chord >= 100.0 {
-                return Err(self.err(&d.chord_percent, &key("chord_percent"), format!("{chord} is not accepted: a chord position is 0..100 %")));
+                return Err(self.err(
+                    &d.chord_percent,
+                    &key("chord_percent"),
+                    format!("{chord} is not accepted: a chord position is 0..100 %"),
+                ));
             }
             let mv_per_mm = self.finite(&d.lvdt.mv_per_mm, &key("lvdt.mv_per_mm"))?;
             if mv_per_mm == 0.0 {
-                return Err(self.err(&d.lvdt.mv_per_mm, &key("lvdt.mv_per_mm"), "0 is not accepted: the LVDT sensitivity must be non-zero"));
+                return Err(self.err(
+                    &d.lvdt.mv_per_mm,
+                    &key("lvdt.mv_per_mm"),
+                    "0 is not accepted: the LVDT sensitivity must be non-zero",
+                ));
             }
             let offset_mv = self.finite(&d.lvdt.offset_mv, &key("lvdt.offset_mv"))?;
             let min = match &d.travel_min_mm {
@@ -301,9 +392,20 @@ impl Validator<'_> {
             };
             if min >= max {
                 let at = d.travel_min_mm.as_ref().or(d.travel_max_mm.as_ref()).unwrap_or(&d.chord_percent);
-                return Err(self.err(at, &key("travel_min_mm"), format!("travel {min}..{max} mm is empty: travel_min_mm must be below travel_max_mm")));
+                return Err(self.err(
+                    at,
+                    &key("travel_min_mm"),
+                    format!("travel {min}..{max} mm is empty: travel_min_mm must be below travel_max_mm"),
+                ));
             }
-            out.push(Drive { name, node_id, chord_percent: chord, lvdt: Lvdt { offset_mv, mv_per_mm }, travel_min_mm: min, travel_max_mm: max });
+            out.push(Drive {
+                name,
+                node_id,
+                chord_percent: chord,
+                lvdt: Lvdt { offset_mv, mv_per_mm },
+                travel_min_mm: min,
+                travel_max_mm: max,
+            });
         }
         Ok(out)
     }

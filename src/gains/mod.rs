@@ -6,7 +6,7 @@ pub mod imc;
 pub mod table;
 
 pub use factors::Factors;
-pub use table::{gain_table, GainError, GainRow, Loop, OutOfRange, Term};
+pub use table::{GainError, GainRow, Loop, OutOfRange, Term, gain_table};
 
 use crate::config::Motor;
 

@@ -127,25 +127,25 @@ impl Entry {
             name: self.name.clone(),
             source,
         })?;
-        if let Some(low) = &self.low {
-            if value.numeric_cmp(low) == Some(std::cmp::Ordering::Less) {
-                return Err(LimitError::BelowLow {
-                    index: self.index,
-                    name: self.name.clone(),
-                    value: value.clone(),
-                    low: low.clone(),
-                });
-            }
+        if let Some(low) = &self.low
+            && value.numeric_cmp(low) == Some(std::cmp::Ordering::Less)
+        {
+            return Err(LimitError::BelowLow {
+                index: self.index,
+                name: self.name.clone(),
+                value: value.clone(),
+                low: low.clone(),
+            });
         }
-        if let Some(high) = &self.high {
-            if value.numeric_cmp(high) == Some(std::cmp::Ordering::Greater) {
-                return Err(LimitError::AboveHigh {
-                    index: self.index,
-                    name: self.name.clone(),
-                    value: value.clone(),
-                    high: high.clone(),
-                });
-            }
+        if let Some(high) = &self.high
+            && value.numeric_cmp(high) == Some(std::cmp::Ordering::Greater)
+        {
+            return Err(LimitError::AboveHigh {
+                index: self.index,
+                name: self.name.clone(),
+                value: value.clone(),
+                high: high.clone(),
+            });
         }
         Ok(())
     }

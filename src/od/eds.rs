@@ -7,7 +7,7 @@ use std::path::Path;
 
 use super::dictionary::{Access, DeviceInfo, Entry, Object, ObjectDictionary, ObjectKind, ValueExpr};
 use super::ini::{IniError, IniFile, IniSection};
-use super::value::{parse_integer, DataType, Value, ValueError};
+use super::value::{DataType, Value, ValueError, parse_integer};
 use crate::canopen::ObjectIndex;
 
 /// Where an EDS error is and what it is.
@@ -54,7 +54,9 @@ pub enum EdsErrorKind {
     UnknownAccessType(String),
     #[error("PDOMapping must be 0 or 1, not {0:?}")]
     BadPdoMapping(String),
-    #[error("key not known in this section (a CiA 306 object section takes ParameterName, ObjectType, DataType, AccessType, DefaultValue, PDOMapping, LowLimit, HighLimit, SubNumber, CompactSubObj, ObjFlags, ParameterValue, Denotation)")]
+    #[error(
+        "key not known in this section (a CiA 306 object section takes ParameterName, ObjectType, DataType, AccessType, DefaultValue, PDOMapping, LowLimit, HighLimit, SubNumber, CompactSubObj, ObjFlags, ParameterValue, Denotation)"
+    )]
     UnknownKey,
     #[error("section is neither a CiA 306 section nor an object (index 1000..FFFF, sub-objects as 1018sub1)")]
     UnknownSection,
@@ -184,9 +186,9 @@ impl<'a> Reader<'a> {
         for section in &self.ini.sections {
             match classify(&section.name) {
                 None => return Err(self.err(section, None, EdsErrorKind::UnknownSection)),
-                Some(SectionName::Object(index) | SectionName::CompactNames(index) | SectionName::CompactValues(index))
-                    if !listed.contains_key(&index) =>
-                {
+                Some(
+                    SectionName::Object(index) | SectionName::CompactNames(index) | SectionName::CompactValues(index),
+                ) if !listed.contains_key(&index) => {
                     return Err(self.err(section, None, EdsErrorKind::NotListed(index)));
                 }
                 Some(SectionName::Sub(index, sub)) => subs.entry(index).or_default().push((sub, section)),
@@ -197,7 +199,11 @@ impl<'a> Reader<'a> {
         for (&index, &(list_section, list_key)) in &listed {
             let Some(section) = self.ini.section(&format!("{index:04X}")) else {
                 let list = self.ini.section(list_section).expect("listed from it");
-                return Err(self.err(list, Some(list_key.as_str()), EdsErrorKind::MissingSection(format!("{index:04X}"))));
+                return Err(self.err(
+                    list,
+                    Some(list_key.as_str()),
+                    EdsErrorKind::MissingSection(format!("{index:04X}")),
+                ));
             };
             let object = self.object(index, section, subs.remove(&index).unwrap_or_default())?;
             objects.insert(index, object);
@@ -229,7 +235,10 @@ impl<'a> Reader<'a> {
                     self.err(
                         section,
                         Some(&entry.key),
-                        EdsErrorKind::BadValue(ValueError::DoesNotFit { text: entry.value.clone(), data_type: DataType::Unsigned16 }),
+                        EdsErrorKind::BadValue(ValueError::DoesNotFit {
+                            text: entry.value.clone(),
+                            data_type: DataType::Unsigned16,
+                        }),
                     )
                 })?;
                 if listed.insert(index, (name, &entry.key)).is_some() {
@@ -238,7 +247,11 @@ impl<'a> Reader<'a> {
                 found += 1;
             }
             if found != declared {
-                return Err(self.err(section, Some("SupportedObjects"), EdsErrorKind::CountMismatch { declared, found }));
+                return Err(self.err(
+                    section,
+                    Some("SupportedObjects"),
+                    EdsErrorKind::CountMismatch { declared, found },
+                ));
             }
         }
         Ok(listed)
@@ -254,7 +267,11 @@ impl<'a> Reader<'a> {
             None => Ok(None),
             Some(v) => u32::try_from(v).map(Some).map_err(|_| {
                 let text = section.get(key).expect("present").value.clone();
-                self.err(section, Some(key), EdsErrorKind::BadValue(ValueError::DoesNotFit { text, data_type: DataType::Unsigned32 }))
+                self.err(
+                    section,
+                    Some(key),
+                    EdsErrorKind::BadValue(ValueError::DoesNotFit { text, data_type: DataType::Unsigned32 }),
+                )
             }),
         }
     }
@@ -283,7 +300,10 @@ impl<'a> Reader<'a> {
             Some(_) => Err(self.err(
                 s,
                 Some("NodeID"),
-                EdsErrorKind::BadValue(ValueError::Malformed { text: s.get("NodeID").expect("present").value.clone(), expected: "a node id 1..127" }),
+                EdsErrorKind::BadValue(ValueError::Malformed {
+                    text: s.get("NodeID").expect("present").value.clone(),
+                    expected: "a node id 1..127",
+                }),
             )),
         }
     }
@@ -305,7 +325,13 @@ impl<'a> Reader<'a> {
             0x8 => ObjectKind::Array,
             0x9 => ObjectKind::Record,
             0x2 => ObjectKind::Domain,
-            other => return Err(self.err(section, Some("ObjectType"), EdsErrorKind::UnknownObjectType(other.clamp(0, 0xFFFF) as u16))),
+            other => {
+                return Err(self.err(
+                    section,
+                    Some("ObjectType"),
+                    EdsErrorKind::UnknownObjectType(other.clamp(0, 0xFFFF) as u16),
+                ));
+            }
         };
         let mut entries = BTreeMap::new();
         match kind {
@@ -346,12 +372,14 @@ impl<'a> Reader<'a> {
         self.required(section, "DataType")?;
         let code = self.integer(section, "DataType")?.expect("present");
         let code16 = u16::try_from(code).unwrap_or(u16::MAX);
-        DataType::from_code(code16).ok_or_else(|| self.err(section, Some("DataType"), EdsErrorKind::UnknownDataType(code16)))
+        DataType::from_code(code16)
+            .ok_or_else(|| self.err(section, Some("DataType"), EdsErrorKind::UnknownDataType(code16)))
     }
 
     fn access(&self, section: &IniSection) -> Result<Access, EdsError> {
         let text = self.required(section, "AccessType")?;
-        Access::parse(text).ok_or_else(|| self.err(section, Some("AccessType"), EdsErrorKind::UnknownAccessType(text.to_string())))
+        Access::parse(text)
+            .ok_or_else(|| self.err(section, Some("AccessType"), EdsErrorKind::UnknownAccessType(text.to_string())))
     }
 
     fn pdo_mapping(&self, section: &IniSection) -> Result<bool, EdsError> {
@@ -385,7 +413,8 @@ impl<'a> Reader<'a> {
                 return Err(bad(EdsErrorKind::BadNodeIdExpression(text.to_string())));
             };
             let offset = offset.replace("0X", "0x");
-            let value = data_type.parse_value(&offset).map_err(|_| bad(EdsErrorKind::BadNodeIdExpression(text.to_string())))?;
+            let value =
+                data_type.parse_value(&offset).map_err(|_| bad(EdsErrorKind::BadNodeIdExpression(text.to_string())))?;
             return Ok(Some(ValueExpr { value, plus_node_id: true }));
         }
         let value = data_type.parse_value(text).map_err(|v| bad(EdsErrorKind::BadValue(v)))?;
@@ -409,23 +438,41 @@ impl<'a> Reader<'a> {
         let parameter_value = self.value_expr(section, "ParameterValue", data_type)?;
         let low = self.limit(section, "LowLimit", data_type)?;
         let high = self.limit(section, "HighLimit", data_type)?;
-        if let (Some(l), Some(h)) = (&low, &high) {
-            if l.numeric_cmp(h) == Some(std::cmp::Ordering::Greater) {
-                return Err(self.err(section, Some("LowLimit"), EdsErrorKind::LimitOrder { low: l.clone(), high: h.clone() }));
-            }
+        if let (Some(l), Some(h)) = (&low, &high)
+            && l.numeric_cmp(h) == Some(std::cmp::Ordering::Greater)
+        {
+            return Err(self.err(
+                section,
+                Some("LowLimit"),
+                EdsErrorKind::LimitOrder { low: l.clone(), high: h.clone() },
+            ));
         }
-        let entry = Entry { index, name: name.to_string(), data_type, access, default, pdo_mappable, low, high, parameter_value };
+        let entry = Entry {
+            index,
+            name: name.to_string(),
+            data_type,
+            access,
+            default,
+            pdo_mappable,
+            low,
+            high,
+            parameter_value,
+        };
         for key in ["DefaultValue", "ParameterValue"] {
             let expr = if key == "DefaultValue" { &entry.default } else { &entry.parameter_value };
-            if let Some(ValueExpr { value, plus_node_id: false }) = expr {
-                if entry.check(value).is_err() {
-                    let show = |v: &Option<Value>| v.as_ref().map(|v| v.to_string()).unwrap_or_default();
-                    return Err(self.err(
-                        section,
-                        Some(key),
-                        EdsErrorKind::DefaultOutsideLimits { value: value.clone(), low: show(&entry.low), high: show(&entry.high) },
-                    ));
-                }
+            if let Some(ValueExpr { value, plus_node_id: false }) = expr
+                && entry.check(value).is_err()
+            {
+                let show = |v: &Option<Value>| v.as_ref().map(|v| v.to_string()).unwrap_or_default();
+                return Err(self.err(
+                    section,
+                    Some(key),
+                    EdsErrorKind::DefaultOutsideLimits {
+                        value: value.clone(),
+                        low: show(&entry.low),
+                        high: show(&entry.high),
+                    },
+                ));
             }
         }
         Ok(entry)
@@ -463,18 +510,22 @@ impl<'a> Reader<'a> {
                 .and_then(|s| s.get(&sub.to_string()))
                 .map(|e| e.value.clone())
                 .unwrap_or_else(|| format!("{name} {sub}"));
-            if let Some(vs) = values {
-                if let Some(v) = self.value_expr(vs, &sub.to_string(), entry.data_type)? {
-                    if !v.plus_node_id && entry.check(&v.value).is_err() {
-                        let show = |l: &Option<Value>| l.as_ref().map(|l| l.to_string()).unwrap_or_default();
-                        return Err(self.err(
-                            vs,
-                            Some(&sub.to_string()),
-                            EdsErrorKind::DefaultOutsideLimits { value: v.value, low: show(&entry.low), high: show(&entry.high) },
-                        ));
-                    }
-                    entry.default = Some(v);
+            if let Some(vs) = values
+                && let Some(v) = self.value_expr(vs, &sub.to_string(), entry.data_type)?
+            {
+                if !v.plus_node_id && entry.check(&v.value).is_err() {
+                    let show = |l: &Option<Value>| l.as_ref().map(|l| l.to_string()).unwrap_or_default();
+                    return Err(self.err(
+                        vs,
+                        Some(&sub.to_string()),
+                        EdsErrorKind::DefaultOutsideLimits {
+                            value: v.value,
+                            low: show(&entry.low),
+                            high: show(&entry.high),
+                        },
+                    ));
                 }
+                entry.default = Some(v);
             }
             entries.insert(sub, entry);
         }

@@ -117,9 +117,6 @@ mod tests {
         assert!(matches!(IniFile::parse("[a]\njunk\n"), Err(IniError::NotIni { line: 2, .. })));
         assert!(matches!(IniFile::parse("x=1\n"), Err(IniError::KeyOutsideSection { line: 1, .. })));
         assert!(matches!(IniFile::parse("[a]\n[A]\n"), Err(IniError::DuplicateSection { line: 2, first: 1, .. })));
-        assert!(matches!(
-            IniFile::parse("[a]\nk=1\nK=2\n"),
-            Err(IniError::DuplicateKey { line: 3, first: 2, .. })
-        ));
+        assert!(matches!(IniFile::parse("[a]\nk=1\nK=2\n"), Err(IniError::DuplicateKey { line: 3, first: 2, .. })));
     }
 }

@@ -233,7 +233,7 @@ pub fn parse_integer(text: &str) -> Result<i128, ValueError> {
 fn parse_hex_bytes(t: &str) -> Result<Vec<u8>, ValueError> {
     let compact: String = t.chars().filter(|c| !c.is_whitespace()).collect();
     let body = compact.strip_prefix("0x").unwrap_or(&compact);
-    if body.len() % 2 != 0 || !body.chars().all(|c| c.is_ascii_hexdigit()) {
+    if !body.len().is_multiple_of(2) || !body.chars().all(|c| c.is_ascii_hexdigit()) {
         return Err(ValueError::Malformed { text: t.to_string(), expected: "hexadecimal bytes such as 0A1B2C" });
     }
     Ok((0..body.len())
@@ -307,10 +307,10 @@ impl Value {
 
     /// Decodes a little-endian value of `data_type`; the length must be the type's.
     pub fn from_bytes(data_type: DataType, bytes: &[u8]) -> Result<Value, ValueError> {
-        if let Some(n) = data_type.size() {
-            if bytes.len() != n {
-                return Err(ValueError::WrongLength { data_type, got: bytes.len() });
-            }
+        if let Some(n) = data_type.size()
+            && bytes.len() != n
+        {
+            return Err(ValueError::WrongLength { data_type, got: bytes.len() });
         }
         Ok(match data_type {
             DataType::VisibleString => Value::Text(String::from_utf8_lossy(bytes).into_owned()),

@@ -1,13 +1,13 @@
 //! The paper's numbers and the EPOS2 application-note pairs, pinned.
 
 use super::*;
-use crate::gains::{imc, SiLoop};
+use crate::gains::{SiLoop, imc};
 
 fn motor() -> crate::config::Motor {
     crate::config::builtin().motor
 }
 
-fn row<'a>(rows: &'a [GainRow], l: Loop, t: Term) -> &'a GainRow {
+fn row(rows: &[GainRow], l: Loop, t: Term) -> &GainRow {
     rows.iter().find(|r| r.loop_ == l && r.term == t).unwrap()
 }
 

@@ -26,10 +26,10 @@ fn shipped_epos2_has_the_objects_and_limits_the_project_uses() {
     let dev = od.entry(ObjectIndex::new(0x1000, 0)).unwrap();
     assert_eq!(dev.default.as_ref().unwrap().value, Value::Unsigned(0x0002_0192));
     for index in [
-        0x1000, 0x1001, 0x1003, 0x1008, 0x1010, 0x1011, 0x1017, 0x1018, 0x1400, 0x1401, 0x1402, 0x1403, 0x1600,
-        0x1601, 0x1602, 0x1603, 0x1800, 0x1801, 0x1802, 0x1803, 0x1A00, 0x1A01, 0x1A02, 0x1A03, 0x6040, 0x6041,
-        0x6060, 0x6061, 0x6064, 0x606C, 0x6078, 0x607A, 0x607D, 0x6065, 0x6081, 0x6083, 0x6084, 0x6085, 0x6402,
-        0x6410, 0x2210, 0x207C, 0x60F6, 0x60F9, 0x60FB,
+        0x1000, 0x1001, 0x1003, 0x1008, 0x1010, 0x1011, 0x1017, 0x1018, 0x1400, 0x1401, 0x1402, 0x1403, 0x1600, 0x1601,
+        0x1602, 0x1603, 0x1800, 0x1801, 0x1802, 0x1803, 0x1A00, 0x1A01, 0x1A02, 0x1A03, 0x6040, 0x6041, 0x6060, 0x6061,
+        0x6064, 0x606C, 0x6078, 0x607A, 0x607D, 0x6065, 0x6081, 0x6083, 0x6084, 0x6085, 0x6402, 0x6410, 0x2210, 0x207C,
+        0x60F6, 0x60F9, 0x60FB,
     ] {
         assert!(od.object(index).is_some(), "0x{index:04X} missing");
     }
@@ -62,7 +62,11 @@ fn node_id_expressions_in_both_orders() {
     for text in ["$NODEID+0x180", "0x180+$NODEID", "$NODEID + 384"] {
         let od = parse(&one_var(&format!("DataType=0x0007\nAccessType=rw\nDefaultValue={text}\n")), "t").unwrap();
         let e = od.entry(ObjectIndex::new(0x2000, 0)).unwrap();
-        assert_eq!(e.default.as_ref().unwrap().resolve(DataType::Unsigned32, 5).unwrap(), Value::Unsigned(0x185), "{text}");
+        assert_eq!(
+            e.default.as_ref().unwrap().resolve(DataType::Unsigned32, 5).unwrap(),
+            Value::Unsigned(0x185),
+            "{text}"
+        );
     }
     let e = err_of(&one_var("DataType=0x0007\nAccessType=rw\nDefaultValue=$NODEID*2\n"));
     assert!(matches!(e.kind, EdsErrorKind::BadNodeIdExpression(_)), "{e}");
@@ -94,12 +98,15 @@ fn unknown_data_type_is_an_error() {
 
 #[test]
 fn other_refusals() {
-    let cases: &[(&str, fn(&EdsErrorKind) -> bool)] = &[
+    type Check = fn(&EdsErrorKind) -> bool;
+    let cases: &[(&str, Check)] = &[
         ("DataType=0x0007\nAccessType=rx\n", |k| matches!(k, EdsErrorKind::UnknownAccessType(_))),
         ("DataType=0x0007\n", |k| matches!(k, EdsErrorKind::MissingKey)),
         ("DataType=0x0007\nAccessType=rw\nPDOMapping=yes\n", |k| matches!(k, EdsErrorKind::BadPdoMapping(_))),
         ("DataType=0x0007\nAccessType=rw\nColour=blue\n", |k| matches!(k, EdsErrorKind::UnknownKey)),
-        ("DataType=0x0006\nAccessType=rw\nLowLimit=10\nHighLimit=5\n", |k| matches!(k, EdsErrorKind::LimitOrder { .. })),
+        ("DataType=0x0006\nAccessType=rw\nLowLimit=10\nHighLimit=5\n", |k| {
+            matches!(k, EdsErrorKind::LimitOrder { .. })
+        }),
         ("DataType=0x0006\nAccessType=rw\nDefaultValue=20\nHighLimit=5\n", |k| {
             matches!(k, EdsErrorKind::DefaultOutsideLimits { .. })
         }),
@@ -117,7 +124,10 @@ fn structure_errors() {
     let e = err_of(&header(&[0x2000]));
     assert!(matches!(e.kind, EdsErrorKind::MissingSection(_)), "{e}");
     // A section that no list names.
-    let e = err_of(&format!("{}\n[2001]\nParameterName=x\nDataType=0x0005\nAccessType=ro\n", one_var("DataType=0x0005\nAccessType=ro\n")));
+    let e = err_of(&format!(
+        "{}\n[2001]\nParameterName=x\nDataType=0x0005\nAccessType=ro\n",
+        one_var("DataType=0x0005\nAccessType=ro\n")
+    ));
     assert_eq!(e.kind, EdsErrorKind::NotListed(0x2001));
     // SubNumber disagrees with the sub sections.
     let text = format!(
@@ -126,7 +136,8 @@ fn structure_errors() {
     );
     assert!(matches!(err_of(&text).kind, EdsErrorKind::SubNumberMismatch { declared: 3, found: 1 }));
     // Count in the list disagrees.
-    let text = "[OptionalObjects]\nSupportedObjects=2\n1=0x2000\n[2000]\nParameterName=x\nDataType=0x0005\nAccessType=ro\n";
+    let text =
+        "[OptionalObjects]\nSupportedObjects=2\n1=0x2000\n[2000]\nParameterName=x\nDataType=0x0005\nAccessType=ro\n";
     assert!(matches!(err_of(text).kind, EdsErrorKind::CountMismatch { declared: 2, found: 1 }));
     // Not INI at all.
     let e = err_of("[OptionalObjects]\nthis is not ini\n");

@@ -1,0 +1,116 @@
+//! `morphd gains` as a user runs it: exit codes, JSON contract, and errors for bad files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn morphd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_morphd")).args(args).current_dir(std::env::temp_dir()).output().unwrap()
+}
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn builtin_config_fits_and_exits_0_from_any_folder() {
+    let out = morphd(&["gains"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let table = text(&out.stdout);
+    assert!(table.contains("0x60F6:01") && table.contains("359"), "{table}");
+}
+
+#[test]
+fn json_has_the_documented_fields() {
+    let out = morphd(&["gains", "--json"]);
+    assert_eq!(out.status.code(), Some(0));
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let gains = doc["gains"].as_array().unwrap();
+    assert_eq!(gains.len(), 7);
+    for g in gains {
+        for key in ["loop", "term", "si", "epos", "object", "low", "high", "in_range"] {
+            assert!(g.get(key).is_some(), "{key} missing in {g}");
+        }
+        assert!(["current", "speed", "position"].contains(&g["loop"].as_str().unwrap()));
+        assert!(["p", "i", "d"].contains(&g["term"].as_str().unwrap()));
+    }
+    let cur_i = gains.iter().find(|g| g["loop"] == "current" && g["term"] == "i").unwrap();
+    assert_eq!(cur_i["epos"], 658);
+    assert_eq!(cur_i["object"], "0x60F6:02");
+}
+
+#[test]
+fn paper_gains_exit_2_naming_the_speed_p_gain() {
+    let cfg = repo("configs/paper-gains.toml");
+    let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    for needle in ["0x60F9:01", "65355", "32767"] {
+        assert!(err.contains(needle), "{needle} not in {err}");
+    }
+    let out = morphd(&["gains", "--json", "--config", cfg.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let sp = doc["gains"].as_array().unwrap().iter().find(|g| g["object"] == "0x60F9:01").unwrap().clone();
+    assert_eq!(sp["epos"], 65355);
+    assert_eq!(sp["in_range"], false);
+}
+
+/// A copy of wing.toml with one edit, in a temporary folder.
+fn config_with(dir: &Path, from: &str, to: &str) -> PathBuf {
+    let wing = std::fs::read_to_string(repo("configs/wing.toml")).unwrap();
+    assert!(wing.contains(from), "{from}");
+    let path = dir.join("wing.toml");
+    std::fs::write(&path, wing.replacen(from, to, 1)).unwrap();
+    path
+}
+
+#[test]
+fn bad_config_gives_file_line_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("resistance_ohm = 1.715", "resistance_ohm = -2.0", "motor.resistance_ohm"),
+        ("node_id = 1", "node_id = 128", "drives[1].node_id"),
+        ("node_id = 3", "node_id = 2", "drives[3].node_id"),
+        ("supply_v = 24.0", "supply_v = 24.0\nvoltage = 3", "motor.voltage"),
+        ("supply_v = 24.0", "", "motor.supply_v"),
+    ];
+    for (from, to, key) in cases {
+        let cfg = config_with(dir.path(), from, to);
+        let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(1), "{from} -> {to}");
+        let err = text(&out.stderr);
+        assert!(err.contains(&format!("{}:", cfg.display())), "{err}");
+        assert!(err.contains(key), "{key} not in {err}");
+    }
+}
+
+#[test]
+fn bad_eds_named_by_the_config_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let eds = std::fs::read_to_string(repo("od/epos2.eds")).unwrap();
+    let cases = [
+        (
+            "[60F9sub1]\nParameterName=Speed Regulator P-Gain\nObjectType=0x7\nDataType=0x0006\nAccessType=rw\nDefaultValue=1000\nLowLimit=0\nHighLimit=32767",
+            "[60F9sub1]\nParameterName=Speed Regulator P-Gain\nObjectType=0x7\nDataType=0x0006\nAccessType=rw\nDefaultValue=1000\nLowLimit=0\nHighLimit=32x767",
+            "[60F9sub1] HighLimit",
+        ),
+        (
+            "[60F9sub1]\nParameterName=Speed Regulator P-Gain\nObjectType=0x7\nDataType=0x0006",
+            "[60F9sub1]\nParameterName=Speed Regulator P-Gain\nObjectType=0x7\nDataType=0x0077",
+            "unknown DataType 0x0077",
+        ),
+    ];
+    for (from, to, needle) in cases {
+        assert!(eds.contains(from), "fixture drifted: {from}");
+        std::fs::write(dir.path().join("drive.eds"), eds.replacen(from, to, 1)).unwrap();
+        let cfg = config_with(dir.path(), "# eds = \"../od/epos2.eds\"", "eds = \"drive.eds\"");
+        let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(1));
+        let err = text(&out.stderr);
+        assert!(err.contains("drive.eds:") && err.contains(needle), "{needle} not in {err}");
+    }
+}
