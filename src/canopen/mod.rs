@@ -1,5 +1,12 @@
-//! The CANopen protocol, sans I/O: wire types and (in later slices) the state machines.
+//! The CANopen protocol, sans I/O: wire types, COB-ID classification, and the state
+//! machines (SDO client, NMT, heartbeat consumer, EMCY, SYNC, PDO). Nothing here reads
+//! the clock, awaits, or touches a socket: inputs are frames and `now`, outputs are
+//! frames, events and the next deadline.
 
+pub mod cob;
+pub mod frame;
+pub mod sdo;
 pub mod types;
 
+pub use frame::Frame;
 pub use types::{CobId, NodeId, ObjectIndex};

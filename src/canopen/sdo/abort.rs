@@ -1,0 +1,110 @@
+//! SDO abort codes (CiA 301 section 7.2.4.3.17) with their names.
+
+use std::fmt;
+
+/// A 32-bit SDO abort code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct AbortCode(pub u32);
+
+impl AbortCode {
+    pub const TOGGLE_NOT_ALTERNATED: AbortCode = AbortCode(0x0503_0000);
+    pub const TIMEOUT: AbortCode = AbortCode(0x0504_0000);
+    pub const BAD_COMMAND: AbortCode = AbortCode(0x0504_0001);
+    pub const INVALID_BLOCK_SIZE: AbortCode = AbortCode(0x0504_0002);
+    pub const OUT_OF_MEMORY: AbortCode = AbortCode(0x0504_0005);
+    pub const UNSUPPORTED_ACCESS: AbortCode = AbortCode(0x0601_0000);
+    pub const READ_OF_WRITE_ONLY: AbortCode = AbortCode(0x0601_0001);
+    pub const WRITE_OF_READ_ONLY: AbortCode = AbortCode(0x0601_0002);
+    pub const NO_OBJECT: AbortCode = AbortCode(0x0602_0000);
+    pub const NOT_MAPPABLE: AbortCode = AbortCode(0x0604_0041);
+    pub const PDO_TOO_LONG: AbortCode = AbortCode(0x0604_0042);
+    pub const PARAMETER_INCOMPATIBLE: AbortCode = AbortCode(0x0604_0043);
+    pub const HARDWARE_ERROR: AbortCode = AbortCode(0x0606_0000);
+    pub const LENGTH_MISMATCH: AbortCode = AbortCode(0x0607_0010);
+    pub const LENGTH_TOO_HIGH: AbortCode = AbortCode(0x0607_0012);
+    pub const LENGTH_TOO_LOW: AbortCode = AbortCode(0x0607_0013);
+    pub const NO_SUB_INDEX: AbortCode = AbortCode(0x0609_0011);
+    pub const VALUE_RANGE: AbortCode = AbortCode(0x0609_0030);
+    pub const VALUE_TOO_HIGH: AbortCode = AbortCode(0x0609_0031);
+    pub const VALUE_TOO_LOW: AbortCode = AbortCode(0x0609_0032);
+    pub const MAX_BELOW_MIN: AbortCode = AbortCode(0x0609_0036);
+    pub const GENERAL: AbortCode = AbortCode(0x0800_0000);
+    pub const CANNOT_STORE: AbortCode = AbortCode(0x0800_0020);
+    pub const CANNOT_STORE_LOCAL: AbortCode = AbortCode(0x0800_0021);
+    pub const CANNOT_STORE_STATE: AbortCode = AbortCode(0x0800_0022);
+    pub const NO_DICTIONARY: AbortCode = AbortCode(0x0800_0023);
+
+    /// The CiA 301 name of the code, or `None` for a code the standard does not define.
+    pub fn name(self) -> Option<&'static str> {
+        Some(match self.0 {
+            0x0503_0000 => "toggle bit not alternated",
+            0x0504_0000 => "SDO protocol timed out",
+            0x0504_0001 => "client/server command specifier not valid or unknown",
+            0x0504_0002 => "invalid block size",
+            0x0504_0003 => "invalid sequence number",
+            0x0504_0004 => "CRC error",
+            0x0504_0005 => "out of memory",
+            0x0601_0000 => "unsupported access to an object",
+            0x0601_0001 => "attempt to read a write-only object",
+            0x0601_0002 => "attempt to write a read-only object",
+            0x0602_0000 => "object does not exist in the object dictionary",
+            0x0604_0041 => "object cannot be mapped to the PDO",
+            0x0604_0042 => "the number and length of the objects to be mapped would exceed the PDO length",
+            0x0604_0043 => "general parameter incompatibility",
+            0x0604_0047 => "general internal incompatibility in the device",
+            0x0606_0000 => "access failed due to a hardware error",
+            0x0607_0010 => "data type does not match, length of service parameter does not match",
+            0x0607_0012 => "data type does not match, length of service parameter too high",
+            0x0607_0013 => "data type does not match, length of service parameter too low",
+            0x0609_0011 => "sub-index does not exist",
+            0x0609_0030 => "invalid value for parameter (download only)",
+            0x0609_0031 => "value of parameter written too high (download only)",
+            0x0609_0032 => "value of parameter written too low (download only)",
+            0x0609_0036 => "maximum value is less than minimum value",
+            0x060A_0023 => "resource not available: SDO connection",
+            0x0800_0000 => "general error",
+            0x0800_0020 => "data cannot be transferred or stored to the application",
+            0x0800_0021 => "data cannot be transferred or stored to the application because of local control",
+            0x0800_0022 => {
+                "data cannot be transferred or stored to the application because of the present device state"
+            }
+            0x0800_0023 => "object dictionary dynamic generation fails or no object dictionary is present",
+            0x0800_0024 => "no data available",
+            _ => return None,
+        })
+    }
+}
+
+impl fmt::Display for AbortCode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.name() {
+            Some(n) => write!(f, "0x{:08X} ({n})", self.0),
+            None => write!(f, "0x{:08X} (not a CiA 301 abort code)", self.0),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_print_with_names() {
+        assert_eq!(AbortCode::NO_OBJECT.to_string(), "0x06020000 (object does not exist in the object dictionary)");
+        assert!(AbortCode::VALUE_TOO_HIGH.to_string().contains("too high"));
+        assert!(AbortCode(0x1234_5678).to_string().contains("not a CiA 301"));
+        for c in [
+            0x0609_0030,
+            0x0609_0031,
+            0x0609_0032,
+            0x0607_0010,
+            0x0607_0012,
+            0x0607_0013,
+            0x0800_0020,
+            0x0800_0021,
+            0x0800_0022,
+        ] {
+            assert!(AbortCode(c).name().is_some(), "{c:08X}");
+        }
+    }
+}

@@ -1,0 +1,358 @@
+//! The SDO client of one node: expedited and segmented upload and download, each
+//! reply matched to its request, a timeout that sends abort 0x05040000, and bounded
+//! retries of reads. Sans-I/O: frames and `now` in, frames, completions and the next
+//! deadline out.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use super::AbortCode;
+use super::wire::{self, CS_1, CS_2, CS_3, CS_ABORT, CS_MASK, CS_SEGMENT_DATA, Payload, TOGGLE};
+use crate::canopen::frame::Frame;
+use crate::canopen::{NodeId, ObjectIndex, cob};
+
+/// Client settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SdoConfig {
+    pub timeout: Duration,
+    /// Extra attempts for uploads (reads are idempotent; writes are never retried).
+    pub upload_retries: u32,
+    /// The largest segmented upload accepted, in bytes.
+    pub max_upload: usize,
+}
+
+impl Default for SdoConfig {
+    fn default() -> Self {
+        SdoConfig { timeout: Duration::from_millis(200), upload_retries: 2, max_upload: 1 << 20 }
+    }
+}
+
+/// Identifies a request in its completion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct RequestId(pub u64);
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SdoRequest {
+    Upload(ObjectIndex),
+    Download(ObjectIndex, Vec<u8>),
+}
+
+impl SdoRequest {
+    pub fn object(&self) -> ObjectIndex {
+        match self {
+            SdoRequest::Upload(o) | SdoRequest::Download(o, _) => *o,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SdoReply {
+    Uploaded(Vec<u8>),
+    Downloaded,
+}
+
+/// Why a transfer failed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SdoError {
+    #[error("node {node}, {object}: the drive aborted the transfer with {code}")]
+    Aborted { node: NodeId, object: ObjectIndex, code: AbortCode },
+    #[error("node {node}, {object}: no answer within {timeout:?} after {attempts} attempt(s); abort 0x05040000 sent")]
+    Timeout { node: NodeId, object: ObjectIndex, attempts: u32, timeout: Duration },
+    #[error("node {node}, {object}: {detail}; abort {code} sent")]
+    Protocol { node: NodeId, object: ObjectIndex, code: AbortCode, detail: String },
+}
+
+impl SdoError {
+    /// The abort code involved, whoever sent it.
+    pub fn abort_code(&self) -> AbortCode {
+        match self {
+            SdoError::Aborted { code, .. } | SdoError::Protocol { code, .. } => *code,
+            SdoError::Timeout { .. } => AbortCode::TIMEOUT,
+        }
+    }
+}
+
+/// A finished request.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SdoCompletion {
+    pub id: RequestId,
+    pub object: ObjectIndex,
+    pub result: Result<SdoReply, SdoError>,
+}
+
+#[derive(Debug)]
+enum State {
+    UploadInitiate,
+    UploadSegments {
+        toggle: bool,
+        buf: Vec<u8>,
+        size: Option<usize>,
+    },
+    DownloadInitiate {
+        expedited: bool,
+    },
+    /// Waiting for the acknowledgement of the segment that ends at `sent`.
+    DownloadSegments {
+        toggle: bool,
+        sent: usize,
+    },
+}
+
+#[derive(Debug)]
+struct Active {
+    id: RequestId,
+    request: SdoRequest,
+    state: State,
+    deadline: Instant,
+    attempt: u32,
+}
+
+/// The SDO client for one server node.
+#[derive(Debug)]
+pub struct SdoClient {
+    node: NodeId,
+    config: SdoConfig,
+    queue: VecDeque<(RequestId, SdoRequest)>,
+    active: Option<Active>,
+    transmit: VecDeque<Frame>,
+    done: VecDeque<SdoCompletion>,
+}
+
+/// What to do with a frame received while a transfer is active.
+enum Step {
+    /// Not ours (a stale reply to an earlier request): ignore it.
+    Ignore,
+    Send(Payload),
+    Finish(Result<SdoReply, SdoError>),
+    /// We abort with this code, and the transfer fails.
+    Fail(AbortCode, String),
+}
+
+impl SdoClient {
+    pub fn new(node: NodeId, config: SdoConfig) -> Self {
+        SdoClient {
+            node,
+            config,
+            queue: VecDeque::new(),
+            active: None,
+            transmit: VecDeque::new(),
+            done: VecDeque::new(),
+        }
+    }
+
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    pub fn is_idle(&self) -> bool {
+        self.active.is_none() && self.queue.is_empty()
+    }
+
+    /// Queues a request; transfers to one node run one at a time, in order.
+    pub fn submit(&mut self, id: RequestId, request: SdoRequest, now: Instant) {
+        self.queue.push_back((id, request));
+        self.start_next(now);
+    }
+
+    pub fn poll_transmit(&mut self) -> Option<Frame> {
+        self.transmit.pop_front()
+    }
+
+    pub fn poll_completion(&mut self) -> Option<SdoCompletion> {
+        self.done.pop_front()
+    }
+
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        self.active.as_ref().map(|a| a.deadline)
+    }
+
+    fn send(&mut self, p: Payload) {
+        self.transmit.push_back(Frame::new(cob::sdo_rx(self.node), &p).expect("8 bytes"));
+    }
+
+    fn start_next(&mut self, now: Instant) {
+        if self.active.is_some() {
+            return;
+        }
+        let Some((id, request)) = self.queue.pop_front() else { return };
+        self.begin(id, request, 1, now);
+    }
+
+    fn begin(&mut self, id: RequestId, request: SdoRequest, attempt: u32, now: Instant) {
+        let (state, first) = match &request {
+            SdoRequest::Upload(o) => (State::UploadInitiate, wire::upload_request(*o)),
+            SdoRequest::Download(o, data) if (1..=4).contains(&data.len()) => {
+                (State::DownloadInitiate { expedited: true }, wire::download_expedited(*o, data))
+            }
+            SdoRequest::Download(o, data) => {
+                (State::DownloadInitiate { expedited: false }, wire::download_initiate_segmented(*o, data.len() as u32))
+            }
+        };
+        self.send(first);
+        self.active = Some(Active { id, request, state, deadline: now + self.config.timeout, attempt });
+    }
+
+    fn finish(&mut self, result: Result<SdoReply, SdoError>, now: Instant) {
+        let a = self.active.take().expect("active transfer");
+        self.done.push_back(SdoCompletion { id: a.id, object: a.request.object(), result });
+        self.start_next(now);
+    }
+
+    /// A frame from the server (COB-ID 0x580 + node).
+    pub fn handle_frame(&mut self, data: &[u8], now: Instant) {
+        let Some(active) = self.active.as_mut() else { return };
+        let mut p = [0u8; 8];
+        let n = data.len().min(8);
+        p[..n].copy_from_slice(&data[..n]);
+        if data.len() != 8 {
+            // CiA 301 SDO frames are always 8 bytes; a short one cannot be trusted.
+            let detail = format!("the server sent a {}-byte SDO frame (8 expected)", data.len());
+            return self.apply(Step::Fail(AbortCode::BAD_COMMAND, detail), now);
+        }
+        let step = step(self.node, &self.config, active, &p);
+        self.apply(step, now);
+    }
+
+    fn apply(&mut self, step: Step, now: Instant) {
+        match step {
+            Step::Ignore => {}
+            Step::Send(p) => {
+                self.send(p);
+                if let Some(a) = self.active.as_mut() {
+                    a.deadline = now + self.config.timeout;
+                }
+            }
+            Step::Finish(r) => self.finish(r, now),
+            Step::Fail(code, detail) => {
+                let object = self.active.as_ref().expect("active").request.object();
+                self.send(wire::abort(object, code));
+                self.finish(Err(SdoError::Protocol { node: self.node, object, code, detail }), now);
+            }
+        }
+    }
+
+    /// Call when `now` has reached `poll_timeout()`.
+    pub fn handle_timeout(&mut self, now: Instant) {
+        let Some(a) = self.active.as_ref() else { return };
+        if now < a.deadline {
+            return;
+        }
+        let object = a.request.object();
+        self.send(wire::abort(object, AbortCode::TIMEOUT));
+        let a = self.active.take().expect("active");
+        if matches!(a.request, SdoRequest::Upload(_)) && a.attempt <= self.config.upload_retries {
+            self.begin(a.id, a.request, a.attempt + 1, now);
+            return;
+        }
+        let err = SdoError::Timeout { node: self.node, object, attempts: a.attempt, timeout: self.config.timeout };
+        self.active = Some(a);
+        self.finish(Err(err), now);
+    }
+}
+
+/// The transition for one 8-byte server frame.
+fn step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> Step {
+    let object = a.request.object();
+    let cs = p[0] & CS_MASK;
+    let initiate_kind = matches!(cs, CS_2 | CS_3 | CS_ABORT);
+    if initiate_kind && wire::object_of(p) != object {
+        return Step::Ignore; // a reply to some other request
+    }
+    if cs == CS_ABORT {
+        return Step::Finish(Err(SdoError::Aborted { node, object, code: wire::abort_code(p) }));
+    }
+    match &mut a.state {
+        State::UploadInitiate => match cs {
+            CS_2 => {
+                let expedited = p[0] & 0x02 != 0;
+                let sized = p[0] & 0x01 != 0;
+                if expedited {
+                    // 0x42 (unsized) carries 4 bytes; the caller knows the type's size.
+                    let len = if sized { 4 - ((p[0] >> 2) & 0x03) as usize } else { 4 };
+                    return Step::Finish(Ok(SdoReply::Uploaded(p[4..4 + len].to_vec())));
+                }
+                let size = sized.then(|| u32::from_le_bytes([p[4], p[5], p[6], p[7]]) as usize);
+                if let Some(s) = size.filter(|&s| s > config.max_upload) {
+                    return Step::Fail(
+                        AbortCode::OUT_OF_MEMORY,
+                        format!("the server announces {s} bytes, more than the {} accepted", config.max_upload),
+                    );
+                }
+                a.state = State::UploadSegments { toggle: false, buf: Vec::with_capacity(size.unwrap_or(0)), size };
+                Step::Send(wire::upload_segment_request(false))
+            }
+            CS_3 => Step::Fail(AbortCode::BAD_COMMAND, "a download response answered an upload".into()),
+            _ => Step::Ignore, // a late segment of an earlier transfer
+        },
+        State::UploadSegments { toggle, buf, size } => match cs {
+            CS_SEGMENT_DATA => {
+                let (t, last, data) = wire::decode_segment(p).expect("segment command");
+                if t != *toggle {
+                    return Step::Fail(
+                        AbortCode::TOGGLE_NOT_ALTERNATED,
+                        "the upload segment's toggle bit did not alternate".into(),
+                    );
+                }
+                buf.extend_from_slice(data);
+                if buf.len() > config.max_upload {
+                    return Step::Fail(
+                        AbortCode::OUT_OF_MEMORY,
+                        format!("the upload exceeds {} bytes", config.max_upload),
+                    );
+                }
+                if !last {
+                    *toggle = !*toggle;
+                    return Step::Send(wire::upload_segment_request(*toggle));
+                }
+                if let Some(s) = *size {
+                    if s != buf.len() {
+                        return Step::Fail(
+                            AbortCode::LENGTH_MISMATCH,
+                            format!("the server announced {s} bytes and sent {}", buf.len()),
+                        );
+                    }
+                }
+                Step::Finish(Ok(SdoReply::Uploaded(std::mem::take(buf))))
+            }
+            CS_2 => Step::Ignore, // a duplicate initiate response
+            _ => Step::Fail(AbortCode::BAD_COMMAND, format!("unexpected command 0x{:02X} during an upload", p[0])),
+        },
+        State::DownloadInitiate { expedited } => match cs {
+            CS_3 if *expedited => Step::Finish(Ok(SdoReply::Downloaded)),
+            CS_3 => {
+                let SdoRequest::Download(_, data) = &a.request else { unreachable!("download state") };
+                let end = data.len().min(7);
+                let last = end == data.len();
+                a.state = State::DownloadSegments { toggle: false, sent: end };
+                Step::Send(wire::segment(&data[..end], false, last))
+            }
+            CS_2 => Step::Fail(AbortCode::BAD_COMMAND, "an upload response answered a download".into()),
+            _ => Step::Ignore,
+        },
+        State::DownloadSegments { toggle, sent } => match cs {
+            CS_1 => {
+                if (p[0] & TOGGLE != 0) != *toggle {
+                    return Step::Fail(
+                        AbortCode::TOGGLE_NOT_ALTERNATED,
+                        "the download acknowledgement's toggle bit did not alternate".into(),
+                    );
+                }
+                let SdoRequest::Download(_, data) = &a.request else { unreachable!("download state") };
+                if *sent == data.len() {
+                    return Step::Finish(Ok(SdoReply::Downloaded));
+                }
+                *toggle = !*toggle;
+                let end = (*sent + 7).min(data.len());
+                let chunk = &data[*sent..end];
+                let last = end == data.len();
+                *sent = end;
+                Step::Send(wire::segment(chunk, *toggle, last))
+            }
+            CS_3 => Step::Ignore, // a duplicate initiate response
+            _ => Step::Fail(AbortCode::BAD_COMMAND, format!("unexpected command 0x{:02X} during a download", p[0])),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests;

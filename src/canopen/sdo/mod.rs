@@ -1,0 +1,9 @@
+//! SDO: abort codes, the client state machine (one per node) and, for the simulated
+//! drive, the server.
+
+pub mod abort;
+pub mod client;
+pub mod wire;
+
+pub use abort::AbortCode;
+pub use client::{RequestId, SdoClient, SdoCompletion, SdoConfig, SdoError, SdoReply, SdoRequest};
