@@ -10,3 +10,8 @@ pub mod types;
 
 pub use frame::Frame;
 pub use types::{CobId, NodeId, ObjectIndex};
+pub mod emcy;
+pub mod heartbeat;
+pub mod nmt;
+pub mod pdo;
+pub mod sync;

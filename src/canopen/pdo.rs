@@ -1,0 +1,216 @@
+//! PDOs: mappings checked against the object dictionary, encoding and decoding of
+//! mapped frames, and the CiA 301 procedure that (re)configures a PDO over SDO.
+
+use canopen_rs::{MappingEntry, TransmissionType};
+
+use super::{CobId, Frame, NodeId, ObjectIndex, cob};
+use crate::od::{DataType, ObjectDictionary, Value};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Direction {
+    /// Received by the node (master -> node): communication 0x1400+, mapping 0x1600+.
+    Rpdo,
+    /// Transmitted by the node (node -> master): communication 0x1800+, mapping 0x1A00+.
+    Tpdo,
+}
+
+/// One mapped object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Mapped {
+    pub object: ObjectIndex,
+    pub data_type: DataType,
+}
+
+impl Mapped {
+    pub fn bits(&self) -> u32 {
+        8 * self.data_type.size().expect("mapped types are sized") as u32
+    }
+
+    /// The `0xIIIISSLL` value of a mapping entry.
+    pub fn mapping_value(&self) -> u32 {
+        MappingEntry::new(self.object.index, self.object.sub, self.bits() as u8).to_u32()
+    }
+}
+
+/// Why a mapping or a PDO frame was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PdoError {
+    #[error("{0} is not in the object dictionary")]
+    NoObject(ObjectIndex),
+    #[error("{0} ({1}) cannot be mapped into a PDO (PDOMapping=0 in the EDS)")]
+    NotMappable(ObjectIndex, String),
+    #[error("{0} is {1}, which has no fixed size a PDO can carry")]
+    Unsized(ObjectIndex, DataType),
+    #[error("the mapped objects take {0} bits; a PDO carries at most 64")]
+    TooLong(u32),
+    #[error("PDO number {0} is out of range: an EPOS2 has PDOs 1..=4")]
+    Number(u8),
+    #[error("the PDO frame has {got} bytes, the mapping needs {want}")]
+    Length { got: usize, want: usize },
+    #[error("{count} values given for a mapping of {want} objects")]
+    Count { count: usize, want: usize },
+    #[error("{object}: {source}")]
+    Value { object: ObjectIndex, source: crate::od::ValueError },
+    #[error("mapping entry 0x{0:08X} is not byte-aligned (bit length {1})")]
+    Unaligned(u32, u8),
+}
+
+/// An ordered PDO mapping.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct PdoMap {
+    pub entries: Vec<Mapped>,
+}
+
+impl PdoMap {
+    /// Builds a mapping from object addresses, checking each against the dictionary.
+    pub fn from_od(od: &ObjectDictionary, objects: &[ObjectIndex]) -> Result<PdoMap, PdoError> {
+        let mut entries = Vec::with_capacity(objects.len());
+        for &o in objects {
+            let e = od.entry(o).ok_or(PdoError::NoObject(o))?;
+            if !e.pdo_mappable {
+                return Err(PdoError::NotMappable(o, e.name.clone()));
+            }
+            if e.data_type.size().is_none() {
+                return Err(PdoError::Unsized(o, e.data_type));
+            }
+            entries.push(Mapped { object: o, data_type: e.data_type });
+        }
+        let map = PdoMap { entries };
+        if map.bits() > 64 {
+            return Err(PdoError::TooLong(map.bits()));
+        }
+        Ok(map)
+    }
+
+    /// Reads a mapping back from its `0xIIIISSLL` values, typing each from the dictionary.
+    pub fn from_values(od: &ObjectDictionary, values: &[u32]) -> Result<PdoMap, PdoError> {
+        let mut objects = Vec::new();
+        for &v in values {
+            let e = MappingEntry::from_u32(v);
+            if e.bit_length % 8 != 0 {
+                return Err(PdoError::Unaligned(v, e.bit_length));
+            }
+            objects.push(ObjectIndex::new(e.address.index, e.address.subindex));
+        }
+        let map = Self::from_od(od, &objects)?;
+        for (m, &v) in map.entries.iter().zip(values) {
+            if m.mapping_value() != v {
+                return Err(PdoError::Unaligned(v, MappingEntry::from_u32(v).bit_length));
+            }
+        }
+        Ok(map)
+    }
+
+    pub fn bits(&self) -> u32 {
+        self.entries.iter().map(Mapped::bits).sum()
+    }
+
+    pub fn bytes(&self) -> usize {
+        (self.bits() / 8) as usize
+    }
+
+    /// Packs values (in mapping order) into frame data; each must fit its type.
+    pub fn encode(&self, values: &[Value]) -> Result<Vec<u8>, PdoError> {
+        if values.len() != self.entries.len() {
+            return Err(PdoError::Count { count: values.len(), want: self.entries.len() });
+        }
+        let mut out = Vec::with_capacity(self.bytes());
+        for (m, v) in self.entries.iter().zip(values) {
+            out.extend(v.to_bytes(m.data_type).map_err(|source| PdoError::Value { object: m.object, source })?);
+        }
+        Ok(out)
+    }
+
+    /// Unpacks frame data into (object, value) pairs.
+    pub fn decode(&self, data: &[u8]) -> Result<Vec<(ObjectIndex, Value)>, PdoError> {
+        if data.len() != self.bytes() {
+            return Err(PdoError::Length { got: data.len(), want: self.bytes() });
+        }
+        let mut at = 0;
+        self.entries
+            .iter()
+            .map(|m| {
+                let n = m.data_type.size().expect("sized");
+                let v = Value::from_bytes(m.data_type, &data[at..at + n])
+                    .map_err(|source| PdoError::Value { object: m.object, source })?;
+                at += n;
+                Ok((m.object, v))
+            })
+            .collect()
+    }
+}
+
+/// A complete PDO configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PdoConfig {
+    pub direction: Direction,
+    /// 1..=4.
+    pub number: u8,
+    pub cob_id: CobId,
+    pub transmission: TransmissionType,
+    /// TPDO inhibit time in 100 us, if it is to be written.
+    pub inhibit_100us: Option<u16>,
+    pub map: PdoMap,
+}
+
+impl PdoConfig {
+    /// The default COB-ID of this PDO on `node` (predefined connection set).
+    pub fn default_cob_id(direction: Direction, number: u8, node: NodeId) -> CobId {
+        match direction {
+            Direction::Rpdo => cob::rpdo(number, node),
+            Direction::Tpdo => cob::tpdo(number, node),
+        }
+    }
+
+    pub fn communication_index(&self) -> u16 {
+        let base = if self.direction == Direction::Rpdo { 0x1400 } else { 0x1800 };
+        base + u16::from(self.number - 1)
+    }
+
+    pub fn mapping_index(&self) -> u16 {
+        let base = if self.direction == Direction::Rpdo { 0x1600 } else { 0x1A00 };
+        base + u16::from(self.number - 1)
+    }
+
+    /// The SDO writes, in order, of the CiA 301 procedure: invalidate the COB-ID, set
+    /// the transmission type, zero the entry count, write the entries, write the count,
+    /// re-validate the COB-ID. A failure part-way leaves the PDO invalid (harmless to
+    /// the node's boot), never half-mapped and valid.
+    pub fn writes(&self) -> Result<Vec<(ObjectIndex, Value, DataType)>, PdoError> {
+        if !(1..=4).contains(&self.number) {
+            return Err(PdoError::Number(self.number));
+        }
+        let comm = self.communication_index();
+        let map = self.mapping_index();
+        let cob = u64::from(self.cob_id.raw());
+        let u32v = |v: u64| (Value::Unsigned(v), DataType::Unsigned32);
+        let mut w = Vec::new();
+        let (v, t) = u32v(cob | 0x8000_0000);
+        w.push((ObjectIndex::new(comm, 1), v, t));
+        w.push((
+            ObjectIndex::new(comm, 2),
+            Value::Unsigned(u64::from(self.transmission.to_byte())),
+            DataType::Unsigned8,
+        ));
+        if let (Direction::Tpdo, Some(inhibit)) = (self.direction, self.inhibit_100us) {
+            w.push((ObjectIndex::new(comm, 3), Value::Unsigned(u64::from(inhibit)), DataType::Unsigned16));
+        }
+        w.push((ObjectIndex::new(map, 0), Value::Unsigned(0), DataType::Unsigned8));
+        for (i, m) in self.map.entries.iter().enumerate() {
+            let (v, t) = u32v(u64::from(m.mapping_value()));
+            w.push((ObjectIndex::new(map, i as u8 + 1), v, t));
+        }
+        w.push((ObjectIndex::new(map, 0), Value::Unsigned(self.map.entries.len() as u64), DataType::Unsigned8));
+        let (v, t) = u32v(cob);
+        w.push((ObjectIndex::new(comm, 1), v, t));
+        Ok(w)
+    }
+
+    /// A frame of this PDO carrying `values`.
+    pub fn frame(&self, values: &[Value]) -> Result<Frame, PdoError> {
+        Ok(Frame::new(self.cob_id, &self.map.encode(values)?).expect("at most 8 bytes"))
+    }
+}
+
+#[cfg(test)]
+mod tests;
