@@ -12,6 +12,7 @@ pub use frame::Frame;
 pub use types::{CobId, NodeId, ObjectIndex};
 pub mod emcy;
 pub mod heartbeat;
+pub mod master;
 pub mod nmt;
 pub mod pdo;
 pub mod sync;

@@ -1,0 +1,155 @@
+//! The one driver task per bus: it owns the port and the timers, feeds the sans-I/O
+//! [`Master`] every received frame and deadline, sends what it asks, and hands events
+//! to subscribers and SDO results to whoever asked. No frame is dropped: every channel
+//! out of here is unbounded, and a subscriber that has gone is simply forgotten.
+
+use std::collections::HashMap;
+use std::time::{Duration, SystemTime};
+
+use tokio::sync::{mpsc, oneshot};
+use tokio::time::Instant;
+
+use super::error::BusError;
+use super::handle::BusHandle;
+use super::port::BusPort;
+use super::socketcan::Received;
+use crate::canopen::heartbeat::HeartbeatRule;
+use crate::canopen::master::{Master, MasterEvent};
+use crate::canopen::nmt::NmtCommand;
+use crate::canopen::sdo::{RequestId, SdoConfig, SdoError, SdoReply, SdoRequest};
+use crate::canopen::{Frame, NodeId};
+
+/// Which way a tapped frame went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Direction {
+    Rx,
+    Tx,
+}
+
+/// A frame as the driver saw it, for recording.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Tapped {
+    pub wall: SystemTime,
+    pub direction: Direction,
+    pub frame: Frame,
+}
+
+pub(crate) enum Command {
+    Sdo { node: NodeId, request: SdoRequest, reply: oneshot::Sender<Result<SdoReply, SdoError>> },
+    Send { frames: Vec<Frame>, done: oneshot::Sender<()> },
+    Nmt { command: NmtCommand, target: Option<NodeId> },
+    Watch { node: NodeId, rule: HeartbeatRule },
+    Unwatch(NodeId),
+    StartSync(Duration),
+    StopSync,
+    Subscribe(mpsc::UnboundedSender<MasterEvent>),
+    Tap(mpsc::UnboundedSender<Tapped>),
+}
+
+/// Starts the driver task of a bus. It ends when every handle is dropped (returning
+/// `Ok`) or when the port fails.
+pub fn spawn(port: BusPort, sdo: SdoConfig) -> (BusHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
+    let (tx, rx) = mpsc::unbounded_channel();
+    let name = port.name().to_string();
+    let task = tokio::spawn(run(port, Master::new(sdo), rx));
+    (BusHandle::new(tx, name), task)
+}
+
+fn now() -> std::time::Instant {
+    Instant::now().into_std()
+}
+
+struct Outlets {
+    pending: HashMap<RequestId, oneshot::Sender<Result<SdoReply, SdoError>>>,
+    subscribers: Vec<mpsc::UnboundedSender<MasterEvent>>,
+    taps: Vec<mpsc::UnboundedSender<Tapped>>,
+}
+
+impl Outlets {
+    fn tap(&mut self, direction: Direction, frame: Frame) {
+        if self.taps.is_empty() {
+            return;
+        }
+        let t = Tapped { wall: SystemTime::now(), direction, frame };
+        self.taps.retain(|tx| tx.send(t.clone()).is_ok());
+    }
+
+    fn event(&mut self, ev: MasterEvent) {
+        if let MasterEvent::Sdo { completion, .. } = &ev {
+            if let Some(reply) = self.pending.remove(&completion.id) {
+                let _ = reply.send(completion.result.clone());
+                return;
+            }
+        }
+        match self.subscribers.as_slice() {
+            [] => {}
+            [one] => {
+                if one.send(ev).is_err() {
+                    self.subscribers.clear();
+                }
+            }
+            _ => self.subscribers.retain(|tx| tx.send(ev.clone()).is_ok()),
+        }
+    }
+}
+
+async fn run(
+    mut port: BusPort,
+    mut master: Master,
+    mut commands: mpsc::UnboundedReceiver<Command>,
+) -> Result<(), BusError> {
+    let mut out = Outlets { pending: HashMap::new(), subscribers: Vec::new(), taps: Vec::new() };
+    let mut acks: Vec<oneshot::Sender<()>> = Vec::new();
+    loop {
+        let deadline = master.poll_timeout().map(Instant::from_std);
+        let timer = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(d).await,
+                None => std::future::pending::<()>().await,
+            }
+        };
+        tokio::select! {
+            received = port.recv() => match received {
+                Ok(Received::Frame(f)) => {
+                    out.tap(Direction::Rx, f);
+                    master.handle_frame(f, now());
+                }
+                Ok(Received::Foreign(what)) => tracing::warn!(bus = port.name(), "ignored a frame CANopen does not use: {what}"),
+                Err(BusError::Closed) => return Ok(()),
+                Err(e) => return Err(e),
+            },
+            command = commands.recv() => {
+                let Some(command) = command else { return Ok(()) };
+                let t = now();
+                match command {
+                    Command::Sdo { node, request, reply } => {
+                        let id = master.sdo(node, request, t);
+                        out.pending.insert(id, reply);
+                    }
+                    Command::Send { frames, done } => {
+                        frames.into_iter().for_each(|f| master.send(f));
+                        acks.push(done);
+                    }
+                    Command::Nmt { command, target } => master.nmt(command, target),
+                    Command::Watch { node, rule } => master.watch_heartbeat(node, rule, t),
+                    Command::Unwatch(node) => master.unwatch_heartbeat(node),
+                    Command::StartSync(period) => master.start_sync(period, t),
+                    Command::StopSync => master.stop_sync(),
+                    Command::Subscribe(tx) => out.subscribers.push(tx),
+                    Command::Tap(tx) => out.taps.push(tx),
+                }
+            }
+            () = timer => master.handle_timeout(now()),
+        }
+        while let Some(f) = master.poll_transmit() {
+            port.send(f).await?;
+            out.tap(Direction::Tx, f);
+        }
+        for ack in acks.drain(..) {
+            let _ = ack.send(());
+        }
+        while let Some(ev) = master.poll_event() {
+            out.event(ev);
+        }
+    }
+}

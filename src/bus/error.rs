@@ -1,0 +1,42 @@
+//! Bus errors: what failed, on which interface, and what to do about it.
+
+use std::io;
+
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error(
+        "cannot open CAN interface {iface:?}: this kernel has no SocketCAN (AF_CAN not supported). \
+         Use `--bus mem` for the in-process bus, or run scripts/vcan-test.sh, which boots a kernel with vcan"
+    )]
+    NoSocketCan { iface: String },
+    #[error(
+        "there is no CAN interface named {iface:?} (see `ip link show type can` and `ip link show type vcan`; \
+         a virtual one is made with `ip link add dev {iface} type vcan && ip link set up {iface}`)"
+    )]
+    NoSuchInterface { iface: String },
+    #[error("{iface:?} is not a Linux interface name: 1..15 characters, no '/' or blanks (e.g. can0, vcan0)")]
+    BadName { iface: String },
+    #[error("CAN interface {iface:?}: {source}")]
+    Io { iface: String, source: io::Error },
+    #[error("the bus driver has stopped")]
+    Closed,
+}
+
+impl BusError {
+    pub fn from_io(iface: &str, e: io::Error) -> BusError {
+        let iface = iface.to_string();
+        match e.raw_os_error() {
+            Some(libc_eafnosupport) if libc_eafnosupport == 97 => BusError::NoSocketCan { iface },
+            Some(19) => BusError::NoSuchInterface { iface },
+            _ => BusError::Io { iface, source: e },
+        }
+    }
+}
+
+/// Checks a Linux interface name (IFNAMSIZ - 1 bytes, no '/' or whitespace).
+pub fn check_interface_name(iface: &str) -> Result<(), BusError> {
+    if iface.is_empty() || iface.len() > 15 || iface.contains(['/', ' ', '\t', '\n']) {
+        return Err(BusError::BadName { iface: iface.to_string() });
+    }
+    Ok(())
+}

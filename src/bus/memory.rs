@@ -1,0 +1,168 @@
+//! The in-process bus: behaves like vcan (every frame reaches every other member, in
+//! one global order; the sender does not receive its own frame). Optionally it models
+//! a real bit rate, so a frame occupies the bus for its worst-case bit time.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+use crate::canopen::Frame;
+
+/// Bits on the wire of a classic frame with an 11-bit identifier and `len` data bytes,
+/// with worst-case bit stuffing: 47 fixed bits + 8 per byte, plus one stuff bit per 4
+/// bits of the 34 + 8 len stuffed bits. 8 bytes: 135 bits.
+pub fn frame_bits(len: usize) -> u32 {
+    let stuffed = 34 + 8 * len as u32;
+    47 + 8 * len as u32 + (stuffed - 1) / 4
+}
+
+#[derive(Debug)]
+struct Hub {
+    ports: Vec<(u64, mpsc::UnboundedSender<Frame>)>,
+    next_port: u64,
+    bitrate: Option<u32>,
+    free_at: Option<Instant>,
+    frames: u64,
+}
+
+/// A bus that lives in this process. Cheap to clone: clones are the same bus.
+#[derive(Debug, Clone)]
+pub struct MemoryBus {
+    hub: Arc<Mutex<Hub>>,
+}
+
+impl Default for MemoryBus {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl MemoryBus {
+    /// A bus with no timing: a frame arrives as soon as it is sent.
+    pub fn new() -> Self {
+        MemoryBus {
+            hub: Arc::new(Mutex::new(Hub { ports: Vec::new(), next_port: 0, bitrate: None, free_at: None, frames: 0 })),
+        }
+    }
+
+    /// A bus that models `bitrate` bit/s: frames queue for the wire like on a real bus.
+    pub fn with_bitrate(bitrate: u32) -> Self {
+        let bus = Self::new();
+        bus.hub.lock().expect("hub").bitrate = Some(bitrate);
+        bus
+    }
+
+    /// A new member of the bus.
+    pub fn port(&self) -> MemoryPort {
+        let (tx, rx) = mpsc::unbounded_channel();
+        let mut hub = self.hub.lock().expect("hub");
+        let id = hub.next_port;
+        hub.next_port += 1;
+        hub.ports.push((id, tx));
+        MemoryPort { id, bus: self.clone(), rx }
+    }
+
+    /// Frames sent on this bus so far.
+    pub fn frames_sent(&self) -> u64 {
+        self.hub.lock().expect("hub").frames
+    }
+
+    fn deliver(&self, from: u64, frame: Frame) {
+        let mut hub = self.hub.lock().expect("hub");
+        hub.frames += 1;
+        // A member whose receiver is gone has left the bus.
+        hub.ports.retain(|(id, tx)| *id == from || tx.send(frame).is_ok());
+    }
+}
+
+/// One member of a [`MemoryBus`].
+#[derive(Debug)]
+pub struct MemoryPort {
+    id: u64,
+    bus: MemoryBus,
+    rx: mpsc::UnboundedReceiver<Frame>,
+}
+
+impl MemoryPort {
+    pub async fn send(&self, frame: Frame) {
+        let slot_end = {
+            let mut hub = self.bus.hub.lock().expect("hub");
+            hub.bitrate.map(|rate| {
+                let now = Instant::now();
+                let start = hub.free_at.map_or(now, |f| f.max(now));
+                let end =
+                    start + Duration::from_nanos(u64::from(frame_bits(frame.len())) * 1_000_000_000 / u64::from(rate));
+                hub.free_at = Some(end);
+                end
+            })
+        };
+        if let Some(end) = slot_end {
+            tokio::time::sleep_until(end).await;
+        }
+        self.bus.deliver(self.id, frame);
+    }
+
+    /// The next frame from another member; `None` only if the bus is gone.
+    pub async fn recv(&mut self) -> Option<Frame> {
+        self.rx.recv().await
+    }
+
+    pub fn try_recv(&mut self) -> Option<Frame> {
+        self.rx.try_recv().ok()
+    }
+}
+
+impl Drop for MemoryPort {
+    fn drop(&mut self) {
+        if let Ok(mut hub) = self.bus.hub.lock() {
+            hub.ports.retain(|(id, _)| *id != self.id);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn worst_case_bit_counts() {
+        assert_eq!(frame_bits(8), 135);
+        assert_eq!(frame_bits(0), 55);
+    }
+
+    #[tokio::test]
+    async fn every_other_member_gets_every_frame_in_order() {
+        let bus = MemoryBus::new();
+        let a = bus.port();
+        let mut b = bus.port();
+        let mut c = bus.port();
+        for i in 0..100u16 {
+            a.send(Frame::internal(0x100 + i, &[i as u8])).await;
+        }
+        b.send(Frame::internal(0x7FF, &[])).await;
+        for i in 0..100u16 {
+            assert_eq!(b.recv().await.unwrap().raw_id(), 0x100 + i);
+            assert_eq!(c.recv().await.unwrap().raw_id(), 0x100 + i);
+        }
+        assert_eq!(c.recv().await.unwrap().raw_id(), 0x7FF);
+        assert!(b.try_recv().is_none(), "the sender does not hear itself");
+        assert_eq!(bus.frames_sent(), 101);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn modelled_bitrate_spaces_frames() {
+        let bus = MemoryBus::with_bitrate(1_000_000);
+        let a = bus.port();
+        let mut b = bus.port();
+        let t0 = Instant::now();
+        for _ in 0..10 {
+            a.send(Frame::internal(0x181, &[0; 8])).await;
+        }
+        assert_eq!(Instant::now() - t0, Duration::from_micros(1350));
+        for _ in 0..10 {
+            b.recv().await.unwrap();
+        }
+    }
+}

@@ -1,0 +1,16 @@
+//! Buses: the only module that touches a socket. Two backends (SocketCAN, in-process),
+//! candump logs, and the driver task with its handle.
+
+pub mod candump;
+pub mod driver;
+pub mod error;
+pub mod handle;
+pub mod memory;
+pub mod port;
+pub mod socketcan;
+
+pub use driver::{Direction, Tapped, spawn};
+pub use error::BusError;
+pub use handle::{BusHandle, RequestError};
+pub use memory::{MemoryBus, MemoryPort};
+pub use port::BusPort;

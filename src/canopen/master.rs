@@ -1,0 +1,238 @@
+//! The master's protocol core, sans I/O: it routes every received frame by COB-ID to
+//! the state machine it belongs to (the SDO client of node N, the heartbeat consumer,
+//! the EMCY decoder, TPDO delivery) and merges what they want to send. The bus driver
+//! task feeds it frames and timeouts and drains `poll_transmit`/`poll_event`.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use super::cob::{self, CobKind};
+use super::emcy::{BadEmcy, Emcy};
+use super::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatRule};
+use super::nmt::{NmtCommand, NmtState};
+use super::sdo::{RequestId, SdoClient, SdoCompletion, SdoConfig, SdoRequest};
+use super::sync::SyncProducer;
+use super::{Frame, NodeId};
+
+/// What the master reports.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MasterEvent {
+    Sdo {
+        node: NodeId,
+        completion: SdoCompletion,
+    },
+    Heartbeat(HeartbeatEvent),
+    Emcy(Emcy),
+    BadEmcy(BadEmcy),
+    /// A TPDO of a node, raw; the consumer decodes it with the mapping it configured.
+    Pdo {
+        node: NodeId,
+        number: u8,
+        frame: Frame,
+    },
+    /// Any other frame on the bus (other SDO channels, RPDOs, NMT of another master).
+    Other(Frame),
+}
+
+/// The master's protocol state for one bus.
+#[derive(Debug)]
+pub struct Master {
+    sdo_config: SdoConfig,
+    clients: Vec<Option<SdoClient>>,
+    heartbeat: HeartbeatConsumer,
+    sync: Option<SyncProducer>,
+    next_request: u64,
+    transmit: VecDeque<Frame>,
+    events: VecDeque<MasterEvent>,
+}
+
+impl Master {
+    pub fn new(sdo_config: SdoConfig) -> Self {
+        Master {
+            sdo_config,
+            clients: (0..=127).map(|_| None).collect(),
+            heartbeat: HeartbeatConsumer::default(),
+            sync: None,
+            next_request: 0,
+            transmit: VecDeque::new(),
+            events: VecDeque::new(),
+        }
+    }
+
+    fn client(&mut self, node: NodeId) -> &mut SdoClient {
+        let cfg = self.sdo_config;
+        self.clients[usize::from(node.get())].get_or_insert_with(|| SdoClient::new(node, cfg))
+    }
+
+    /// Drains one client's output into the master's queues.
+    fn collect_client(&mut self, node: NodeId) {
+        let Some(c) = self.clients[usize::from(node.get())].as_mut() else { return };
+        while let Some(f) = c.poll_transmit() {
+            self.transmit.push_back(f);
+        }
+        while let Some(completion) = c.poll_completion() {
+            self.events.push_back(MasterEvent::Sdo { node, completion });
+        }
+    }
+
+    fn collect_heartbeat(&mut self) {
+        while let Some(e) = self.heartbeat.poll_event() {
+            self.events.push_back(MasterEvent::Heartbeat(e));
+        }
+    }
+
+    /// Queues an SDO request; requests to different nodes proceed concurrently.
+    pub fn sdo(&mut self, node: NodeId, request: SdoRequest, now: Instant) -> RequestId {
+        self.next_request += 1;
+        let id = RequestId(self.next_request);
+        self.client(node).submit(id, request, now);
+        self.collect_client(node);
+        id
+    }
+
+    pub fn nmt(&mut self, command: NmtCommand, target: Option<NodeId>) {
+        self.transmit.push_back(command.frame(target));
+    }
+
+    /// Queues frames to send as they are, in order (RPDOs, a SYNC, ...).
+    pub fn send(&mut self, frame: Frame) {
+        self.transmit.push_back(frame);
+    }
+
+    pub fn watch_heartbeat(&mut self, node: NodeId, rule: HeartbeatRule, now: Instant) {
+        self.heartbeat.watch(node, rule, now);
+    }
+
+    pub fn unwatch_heartbeat(&mut self, node: NodeId) {
+        self.heartbeat.unwatch(node);
+    }
+
+    pub fn heartbeat_state(&self, node: NodeId) -> Option<NmtState> {
+        self.heartbeat.state(node)
+    }
+
+    pub fn start_sync(&mut self, period: Duration, now: Instant) {
+        let mut s = SyncProducer::new(period);
+        s.start(now);
+        self.sync = Some(s);
+        self.handle_timeout(now);
+    }
+
+    pub fn stop_sync(&mut self) {
+        self.sync = None;
+    }
+
+    /// Routes one received frame.
+    pub fn handle_frame(&mut self, frame: Frame, now: Instant) {
+        match cob::classify(frame.id()) {
+            CobKind::SdoTx(node) if self.clients[usize::from(node.get())].is_some() => {
+                self.client(node).handle_frame(frame.data(), now);
+                self.collect_client(node);
+            }
+            CobKind::Tpdo(number, node) => self.events.push_back(MasterEvent::Pdo { node, number, frame }),
+            CobKind::Heartbeat(node) if !frame.is_remote() => {
+                self.heartbeat.handle_heartbeat(node, frame.data(), now);
+                self.collect_heartbeat();
+                if frame.data() == [0x00] && self.heartbeat.state(node).is_none() {
+                    // Boot-up of a node nobody watches is still worth knowing.
+                    self.events.push_back(MasterEvent::Heartbeat(HeartbeatEvent::BootUp(node)));
+                }
+            }
+            CobKind::Emcy(node) => self.events.push_back(match Emcy::decode(node, frame.data()) {
+                Ok(e) => MasterEvent::Emcy(e),
+                Err(e) => MasterEvent::BadEmcy(e),
+            }),
+            _ => self.events.push_back(MasterEvent::Other(frame)),
+        }
+    }
+
+    /// Call when `now` has reached `poll_timeout()` (calling early is harmless).
+    pub fn handle_timeout(&mut self, now: Instant) {
+        for i in 1..=127u8 {
+            let Some(c) = self.clients[usize::from(i)].as_mut() else { continue };
+            if c.poll_timeout().is_some_and(|d| d <= now) {
+                c.handle_timeout(now);
+                self.collect_client(NodeId::new(i).expect("1..=127"));
+            }
+        }
+        self.heartbeat.handle_timeout(now);
+        self.collect_heartbeat();
+        if let Some(s) = self.sync.as_mut() {
+            s.handle_timeout(now);
+            while let Some(f) = s.poll_transmit() {
+                self.transmit.push_back(f);
+            }
+        }
+    }
+
+    pub fn poll_transmit(&mut self) -> Option<Frame> {
+        self.transmit.pop_front()
+    }
+
+    pub fn poll_event(&mut self) -> Option<MasterEvent> {
+        self.events.pop_front()
+    }
+
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        let sdo = self.clients.iter().flatten().filter_map(SdoClient::poll_timeout).min();
+        [sdo, self.heartbeat.poll_timeout(), self.sync.as_ref().and_then(SyncProducer::poll_timeout)]
+            .into_iter()
+            .flatten()
+            .min()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::canopen::ObjectIndex;
+    use crate::canopen::sdo::SdoReply;
+
+    fn n(x: u8) -> NodeId {
+        NodeId::new(x).unwrap()
+    }
+
+    #[test]
+    fn routes_by_cob_id_and_keeps_sdo_channels_apart() {
+        let t = Instant::now();
+        let mut m = Master::new(SdoConfig::default());
+        let o = ObjectIndex::new(0x1000, 0);
+        let a = m.sdo(n(1), SdoRequest::Upload(o), t);
+        let b = m.sdo(n(2), SdoRequest::Upload(o), t);
+        let sent: Vec<u16> = std::iter::from_fn(|| m.poll_transmit()).map(|f| f.raw_id()).collect();
+        assert_eq!(sent, [0x601, 0x602], "both nodes asked at once");
+        // TPDO, EMCY, heartbeat between the SDO replies are not swallowed.
+        m.handle_frame(Frame::internal(0x181, &[1, 2]), t);
+        m.handle_frame(Frame::internal(0x582, &[0x4F, 0x00, 0x10, 0x00, 2, 0, 0, 0]), t);
+        m.handle_frame(Frame::internal(0x081, &[0x11, 0x86, 0x20, 0, 0, 0, 0, 0]), t);
+        m.handle_frame(Frame::internal(0x581, &[0x4F, 0x00, 0x10, 0x00, 1, 0, 0, 0]), t);
+        m.handle_frame(Frame::internal(0x703, &[0x00]), t);
+        m.handle_frame(Frame::internal(0x7E5, &[0x00]), t);
+        let ev: Vec<MasterEvent> = std::iter::from_fn(|| m.poll_event()).collect();
+        assert_eq!(ev.len(), 6, "{ev:?}");
+        assert!(matches!(&ev[0], MasterEvent::Pdo { node, number: 1, .. } if *node == n(1)));
+        assert!(matches!(&ev[1], MasterEvent::Sdo { node, completion } if *node == n(2) && completion.id == b
+            && completion.result == Ok(SdoReply::Uploaded(vec![2]))));
+        assert!(matches!(&ev[2], MasterEvent::Emcy(e) if e.code == 0x8611));
+        assert!(matches!(&ev[3], MasterEvent::Sdo { node, completion } if *node == n(1) && completion.id == a));
+        assert_eq!(ev[4], MasterEvent::Heartbeat(HeartbeatEvent::BootUp(n(3))));
+        assert!(matches!(ev[5], MasterEvent::Other(_)));
+    }
+
+    #[test]
+    fn deadlines_cover_sdo_heartbeat_and_sync() {
+        let t = Instant::now();
+        let mut m = Master::new(SdoConfig { timeout: Duration::from_millis(50), ..SdoConfig::default() });
+        assert_eq!(m.poll_timeout(), None);
+        m.start_sync(Duration::from_millis(10), t);
+        assert_eq!(m.poll_transmit().map(|f| f.raw_id()), Some(0x080));
+        assert_eq!(m.poll_timeout(), Some(t + Duration::from_millis(10)));
+        m.sdo(n(4), SdoRequest::Upload(ObjectIndex::new(0x1000, 0)), t);
+        m.poll_transmit();
+        m.stop_sync();
+        assert_eq!(m.poll_timeout(), Some(t + Duration::from_millis(50)));
+        m.handle_timeout(t + Duration::from_millis(50));
+        let abort = m.poll_transmit().unwrap();
+        assert_eq!((abort.raw_id(), abort.data()[0]), (0x604, 0x80));
+    }
+}
