@@ -75,7 +75,7 @@ impl LogRecord {
             Frame::remote(cob, len)
         } else {
             let clean: String = data.chars().filter(|c| *c != '.').collect();
-            if clean.len() % 2 != 0 || clean.len() > 16 || !clean.chars().all(|c| c.is_ascii_hexdigit()) {
+            if !clean.len().is_multiple_of(2) || clean.len() > 16 || !clean.chars().all(|c| c.is_ascii_hexdigit()) {
                 return Err(bad("the data is not 0..8 bytes of hex pairs"));
             }
             let bytes: Vec<u8> =

@@ -75,11 +75,11 @@ impl Outlets {
     }
 
     fn event(&mut self, ev: MasterEvent) {
-        if let MasterEvent::Sdo { completion, .. } = &ev {
-            if let Some(reply) = self.pending.remove(&completion.id) {
-                let _ = reply.send(completion.result.clone());
-                return;
-            }
+        if let MasterEvent::Sdo { completion, .. } = &ev
+            && let Some(reply) = self.pending.remove(&completion.id)
+        {
+            let _ = reply.send(completion.result.clone());
+            return;
         }
         match self.subscribers.as_slice() {
             [] => {}

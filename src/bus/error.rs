@@ -26,7 +26,7 @@ impl BusError {
     pub fn from_io(iface: &str, e: io::Error) -> BusError {
         let iface = iface.to_string();
         match e.raw_os_error() {
-            Some(libc_eafnosupport) if libc_eafnosupport == 97 => BusError::NoSocketCan { iface },
+            Some(97) => BusError::NoSocketCan { iface }, // EAFNOSUPPORT
             Some(19) => BusError::NoSuchInterface { iface },
             _ => BusError::Io { iface, source: e },
         }

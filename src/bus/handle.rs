@@ -70,10 +70,11 @@ impl BusHandle {
     /// Reads a typed value. An unsized expedited reply (4 bytes) is cut to the type's size.
     pub async fn read(&self, node: NodeId, object: ObjectIndex, data_type: DataType) -> Result<Value, RequestError> {
         let mut data = self.upload(node, object).await?;
-        if let Some(n) = data_type.size() {
-            if data.len() == 4 && n < 4 {
-                data.truncate(n);
-            }
+        if let Some(n) = data_type.size()
+            && data.len() == 4
+            && n < 4
+        {
+            data.truncate(n);
         }
         Value::from_bytes(data_type, &data).map_err(|source| RequestError::Value { node, object, source })
     }

@@ -87,7 +87,7 @@ impl PdoMap {
         let mut objects = Vec::new();
         for &v in values {
             let e = MappingEntry::from_u32(v);
-            if e.bit_length % 8 != 0 {
+            if !e.bit_length.is_multiple_of(8) {
                 return Err(PdoError::Unaligned(v, e.bit_length));
             }
             objects.push(ObjectIndex::new(e.address.index, e.address.subindex));

@@ -304,13 +304,13 @@ fn step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> Step {
                     *toggle = !*toggle;
                     return Step::Send(wire::upload_segment_request(*toggle));
                 }
-                if let Some(s) = *size {
-                    if s != buf.len() {
-                        return Step::Fail(
-                            AbortCode::LENGTH_MISMATCH,
-                            format!("the server announced {s} bytes and sent {}", buf.len()),
-                        );
-                    }
+                if let Some(s) = *size
+                    && s != buf.len()
+                {
+                    return Step::Fail(
+                        AbortCode::LENGTH_MISMATCH,
+                        format!("the server announced {s} bytes and sent {}", buf.len()),
+                    );
                 }
                 Step::Finish(Ok(SdoReply::Uploaded(std::mem::take(buf))))
             }
