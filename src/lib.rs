@@ -6,6 +6,7 @@
 
 pub mod bus;
 pub mod canopen;
+pub mod cia402;
 pub mod cli;
 pub mod config;
 pub mod gains;
