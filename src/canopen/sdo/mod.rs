@@ -3,6 +3,7 @@
 
 pub mod abort;
 pub mod client;
+pub mod server;
 pub mod wire;
 
 pub use abort::AbortCode;
