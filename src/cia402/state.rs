@@ -200,7 +200,16 @@ mod tests {
 
     #[test]
     fn statusword_patterns_round_trip() {
-        for s in [NotReadyToSwitchOn, SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn, OperationEnabled, QuickStopActive, FaultReactionActive, Fault] {
+        for s in [
+            NotReadyToSwitchOn,
+            SwitchOnDisabled,
+            ReadyToSwitchOn,
+            SwitchedOn,
+            OperationEnabled,
+            QuickStopActive,
+            FaultReactionActive,
+            Fault,
+        ] {
             // Other bits (voltage enabled, remote, target reached) do not change the state.
             let sw = s.statusword_bits() | statusword::REMOTE | statusword::TARGET_REACHED;
             let sw = if s == QuickStopActive { sw } else { sw | statusword::VOLTAGE_ENABLED };

@@ -23,7 +23,35 @@ pub struct Config {
     pub factors: Factors,
     pub profile: Profile,
     pub supervision: Supervision,
+    pub sim: Sim,
     pub drives: Vec<Drive>,
+}
+
+/// Parameters of the simulated drive only (never used with real hardware).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sim {
+    /// The fixed internal step of the actuator model.
+    pub time_step: Duration,
+    /// Skin load: force = stiffness x skin displacement.
+    pub skin_stiffness_n_per_mm: f64,
+    /// Compliance between actuator and skin; 0 means rigid.
+    pub mechanism_stiffness_n_per_mm: f64,
+    /// Standard deviation of the LVDT's noise.
+    pub lvdt_noise_mv: f64,
+    /// Seed of the noise; each node adds its node id.
+    pub seed: u64,
+}
+
+impl Default for Sim {
+    fn default() -> Self {
+        Sim {
+            time_step: Duration::from_micros(10),
+            skin_stiffness_n_per_mm: 30.0,
+            mechanism_stiffness_n_per_mm: 1000.0,
+            lvdt_noise_mv: 0.5,
+            seed: 1,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]

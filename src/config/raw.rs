@@ -17,7 +17,19 @@ pub struct RawConfig {
     pub gains: RawGains,
     pub profile: RawProfile,
     pub supervision: RawSupervision,
+    #[serde(default)]
+    pub sim: RawSim,
     pub drives: S<Vec<RawDrive>>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSim {
+    pub time_step_us: Option<S<i64>>,
+    pub skin_stiffness_n_per_mm: Option<S<f64>>,
+    pub mechanism_stiffness_n_per_mm: Option<S<f64>>,
+    pub lvdt_noise_mv: Option<S<f64>>,
+    pub seed: Option<S<i64>>,
 }
 
 #[derive(Debug, Deserialize)]

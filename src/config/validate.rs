@@ -107,7 +107,34 @@ impl Validator<'_> {
             factors: self.factors(&raw.gains.factors)?,
             profile: self.profile(&raw.profile)?,
             supervision,
+            sim: self.sim(&raw.sim)?,
             drives,
+        })
+    }
+
+    fn sim(&self, s: &RawSim) -> R<Sim> {
+        let d = Sim::default();
+        Ok(Sim {
+            time_step: match &s.time_step_us {
+                Some(v) => Duration::from_micros(self.int_in(v, "sim.time_step_us", 1, 1000, "us")? as u64),
+                None => d.time_step,
+            },
+            skin_stiffness_n_per_mm: match &s.skin_stiffness_n_per_mm {
+                Some(v) => self.non_negative(v, "sim.skin_stiffness_n_per_mm", "N/mm")?,
+                None => d.skin_stiffness_n_per_mm,
+            },
+            mechanism_stiffness_n_per_mm: match &s.mechanism_stiffness_n_per_mm {
+                Some(v) => self.non_negative(v, "sim.mechanism_stiffness_n_per_mm", "N/mm")?,
+                None => d.mechanism_stiffness_n_per_mm,
+            },
+            lvdt_noise_mv: match &s.lvdt_noise_mv {
+                Some(v) => self.non_negative(v, "sim.lvdt_noise_mv", "mV")?,
+                None => d.lvdt_noise_mv,
+            },
+            seed: match &s.seed {
+                Some(v) => self.int_in(v, "sim.seed", 0, i64::MAX, "")? as u64,
+                None => d.seed,
+            },
         })
     }
 

@@ -21,8 +21,18 @@ pub trait ObjectAccess {
 enum State {
     #[default]
     Idle,
-    Download { at: ObjectIndex, size: Option<usize>, buf: Vec<u8>, toggle: bool },
-    Upload { at: ObjectIndex, data: Vec<u8>, pos: usize, toggle: bool },
+    Download {
+        at: ObjectIndex,
+        size: Option<usize>,
+        buf: Vec<u8>,
+        toggle: bool,
+    },
+    Upload {
+        at: ObjectIndex,
+        data: Vec<u8>,
+        pos: usize,
+        toggle: bool,
+    },
 }
 
 /// One SDO server channel.
@@ -141,8 +151,8 @@ fn pad(data: &[u8]) -> Payload {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::canopen::sdo::client::{RequestId, SdoClient, SdoConfig, SdoReply, SdoRequest};
     use crate::canopen::NodeId;
+    use crate::canopen::sdo::client::{RequestId, SdoClient, SdoConfig, SdoReply, SdoRequest};
     use std::collections::HashMap;
     use std::time::Instant;
 
@@ -161,7 +171,11 @@ mod tests {
     }
 
     /// Runs one request through our client and this server, frame by frame.
-    fn exchange(server: &mut SdoServer, map: &mut Map, req: SdoRequest) -> Result<SdoReply, crate::canopen::sdo::SdoError> {
+    fn exchange(
+        server: &mut SdoServer,
+        map: &mut Map,
+        req: SdoRequest,
+    ) -> Result<SdoReply, crate::canopen::sdo::SdoError> {
         let now = Instant::now();
         let mut c = SdoClient::new(NodeId::new(1).unwrap(), SdoConfig::default());
         c.submit(RequestId(1), req, now);
@@ -185,7 +199,10 @@ mod tests {
         map.0.insert(name, b"EPOS2 simulated drive".to_vec());
         map.0.insert(word, vec![0, 0]);
         let mut s = SdoServer::new();
-        assert_eq!(exchange(&mut s, &mut map, SdoRequest::Upload(name)), Ok(SdoReply::Uploaded(b"EPOS2 simulated drive".to_vec())));
+        assert_eq!(
+            exchange(&mut s, &mut map, SdoRequest::Upload(name)),
+            Ok(SdoReply::Uploaded(b"EPOS2 simulated drive".to_vec()))
+        );
         assert_eq!(exchange(&mut s, &mut map, SdoRequest::Download(word, vec![0x0F, 0])), Ok(SdoReply::Downloaded));
         assert_eq!(map.0[&word], vec![0x0F, 0]);
         let long = b"a longer value than seven bytes, in five segments".to_vec();

@@ -1,0 +1,6 @@
+//! The simulated EPOS2 drive: the paper's actuator (`actuator`), the LVDT, and the
+//! CANopen node around them. The physics and the node are sans-I/O; `runner` puts
+//! nodes on a bus.
+
+pub mod actuator;
+pub mod profile;
