@@ -98,8 +98,14 @@ impl MemoryPort {
                 end
             })
         };
+        // tokio's timers have a 1 ms resolution: a sender waits only once it is more
+        // than 1 ms ahead of the modelled wire, so throughput is the bit rate's and a
+        // frame arrives at most 1 ms before its modelled end.
         if let Some(end) = slot_end {
-            tokio::time::sleep_until(end).await;
+            let early = end - Duration::from_millis(1);
+            if early > Instant::now() {
+                tokio::time::sleep_until(early).await;
+            }
         }
         self.bus.deliver(self.id, frame);
     }
@@ -157,11 +163,13 @@ mod tests {
         let a = bus.port();
         let mut b = bus.port();
         let t0 = Instant::now();
-        for _ in 0..10 {
+        for _ in 0..1000 {
             a.send(Frame::internal(0x181, &[0; 8])).await;
         }
-        assert_eq!(Instant::now() - t0, Duration::from_micros(1350));
-        for _ in 0..10 {
+        // 1000 frames of 135 bits at 1 Mbit/s: 135 ms on the wire, to within the 1 ms lead.
+        let took = Instant::now() - t0;
+        assert!(took >= Duration::from_millis(133) && took <= Duration::from_millis(135), "{took:?}");
+        for _ in 0..1000 {
             b.recv().await.unwrap();
         }
     }

@@ -18,11 +18,15 @@ impl NodeId {
     pub const MIN: u8 = 1;
     pub const MAX: u8 = 127;
 
-    pub fn new(value: u8) -> Result<Self, NodeIdError> {
-        Self::try_from(i64::from(value))
+    pub const fn new(value: u8) -> Result<Self, NodeIdError> {
+        if value >= Self::MIN && value <= Self::MAX {
+            Ok(NodeId(value))
+        } else {
+            Err(NodeIdError { value: value as i64 })
+        }
     }
 
-    pub fn get(self) -> u8 {
+    pub const fn get(self) -> u8 {
         self.0
     }
 }

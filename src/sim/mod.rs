@@ -3,4 +3,10 @@
 //! nodes on a bus.
 
 pub mod actuator;
+pub mod drive;
+pub mod faults;
+pub mod lvdt;
+pub mod node;
 pub mod profile;
+pub mod runner;
+pub mod store;

@@ -1,0 +1,562 @@
+//! The simulated EPOS2 as a CANopen node, sans I/O: NMT slave, boot-up and heartbeat
+//! producer, EMCY producer with 0x1001/0x1003, the SDO server on the dictionary, PDOs
+//! configured over SDO (SYNC and event TPDOs, RPDOs applied on reception or at SYNC),
+//! store/restore, and injected faults. Frames and `now` in; frames and the next
+//! deadline out. It never reads the clock.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use super::actuator::{Actuator, LoopGains, Plant};
+use super::drive::{self, Drive};
+use super::faults::{Fault, FaultState};
+use super::lvdt::Lvdt;
+use super::store::Store;
+use crate::canopen::nmt::{NmtCommand, NmtState};
+use crate::canopen::sdo::AbortCode;
+use crate::canopen::sdo::server::{ObjectAccess, SdoServer};
+use crate::canopen::sdo::wire;
+use crate::canopen::{CobId, Frame, NodeId, ObjectIndex, cob};
+use crate::cia402::State;
+use crate::config::Config;
+use crate::gains::SiLoop;
+use crate::od::{ObjectDictionary, Value};
+
+const SAVE: u64 = 0x6576_6173; // "save"
+const LOAD: u64 = 0x6461_6F6C; // "load"
+const PDO_INVALID: u64 = 0x8000_0000;
+
+/// What a test or the API can see of a simulated drive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub node: NodeId,
+    pub nmt: NmtState,
+    pub state: State,
+    pub statusword: u16,
+    pub position_mm: f64,
+    pub skin_mm: f64,
+    pub lvdt_mv: i16,
+    pub current_a: f64,
+    pub fault: Option<u16>,
+}
+
+#[derive(Debug)]
+pub struct SimNode {
+    node: NodeId,
+    store: Store,
+    server: SdoServer,
+    pub drive: Drive,
+    lvdt: Lvdt,
+    nmt: NmtState,
+    pub faults: FaultState,
+    /// Physics time reached, and the next application cycle.
+    now: Instant,
+    next_cycle: Instant,
+    heartbeat_next: Option<Instant>,
+    /// Frames to send, each not before its release time.
+    out: VecDeque<(Instant, Frame)>,
+    sync_rpdo: [Option<Vec<u8>>; 4],
+    tpdo_sync_count: [u32; 4],
+    tpdo_last: [Option<Vec<u8>>; 4],
+    tpdo_last_at: [Option<Instant>; 4],
+    mm_per_count: f64,
+}
+
+impl SimNode {
+    /// A drive that has just been powered: it sends its boot-up message.
+    pub fn new(node: NodeId, config: &Config, od: Arc<ObjectDictionary>, now: Instant) -> SimNode {
+        let plant = Plant::from_config(config);
+        let zero = SiLoop { kp: 0.0, ki: 0.0, kd: 0.0 };
+        let actuator =
+            Actuator::new(plant, LoopGains { current: zero, speed: zero, position: zero }, config.sim.time_step);
+        let calibration =
+            config.drives.iter().find(|d| d.node_id == node).map(|d| d.lvdt).unwrap_or(config.drives[0].lvdt);
+        let mut n = SimNode {
+            node,
+            store: Store::new(od, node),
+            server: SdoServer::new(),
+            drive: Drive::new(actuator, config.factors, config.mechanism.encoder_counts_per_rev),
+            lvdt: Lvdt::new(calibration, config.sim.lvdt_noise_mv, config.sim.seed.wrapping_add(u64::from(node.get()))),
+            nmt: NmtState::PreOperational,
+            faults: FaultState::default(),
+            now,
+            next_cycle: now,
+            heartbeat_next: None,
+            out: VecDeque::new(),
+            sync_rpdo: Default::default(),
+            tpdo_sync_count: [0; 4],
+            tpdo_last: Default::default(),
+            tpdo_last_at: [None; 4],
+            mm_per_count: config.mechanism.travel_mm_per_rev / f64::from(config.mechanism.encoder_counts_per_rev),
+        };
+        n.boot(now);
+        n
+    }
+
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    fn send(&mut self, frame: Frame) {
+        self.out.push_back((self.now, frame));
+    }
+
+    fn boot(&mut self, now: Instant) {
+        self.nmt = NmtState::PreOperational;
+        self.server.reset();
+        self.sync_rpdo = Default::default();
+        self.tpdo_last = Default::default();
+        self.send(NmtState::BootUp.heartbeat_frame(self.node));
+        self.restart_heartbeat(now);
+        self.drive.cycle(&mut self.store);
+        self.sample_inputs();
+    }
+
+    fn restart_heartbeat(&mut self, now: Instant) {
+        let ms = self.store.unsigned(ObjectIndex::new(0x1017, 0));
+        self.heartbeat_next = (ms > 0).then(|| now + Duration::from_millis(ms));
+    }
+
+    fn sample_inputs(&mut self) {
+        let mv = self.lvdt.sample_mv(self.drive.actuator.skin_mm());
+        self.store.set(drive::ANALOG_INPUT_1, Value::Signed(i64::from(mv)));
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            node: self.node,
+            nmt: self.nmt,
+            state: self.drive.state,
+            statusword: self.store.unsigned(drive::STATUSWORD) as u16,
+            position_mm: self.drive.actual_counts() * self.mm_per_count,
+            skin_mm: self.drive.actuator.skin_mm(),
+            lvdt_mv: self.store.signed(drive::ANALOG_INPUT_1) as i16,
+            current_a: self.drive.actuator.state.current_a,
+            fault: self.drive.fault,
+        }
+    }
+
+    /// Advances the physics and the 1 ms application cycles up to `now`.
+    fn advance(&mut self, now: Instant) {
+        let dt = self.drive.actuator.time_step();
+        while self.next_cycle <= now {
+            let cycle_end = self.next_cycle + Duration::from_millis(1);
+            self.drive.cycle(&mut self.store);
+            self.announce_faults();
+            self.sample_inputs();
+            self.event_tpdos();
+            let reference = self.drive.reference();
+            let steps = (Duration::from_millis(1).as_nanos() / dt.as_nanos().max(1)) as usize;
+            for _ in 0..steps {
+                self.drive.actuator.step(reference);
+            }
+            self.now = self.next_cycle;
+            self.next_cycle = cycle_end;
+        }
+        self.now = self.now.max(now);
+    }
+
+    fn announce_faults(&mut self) {
+        for r in std::mem::take(&mut self.drive.raised) {
+            self.emcy(r.code, r.manufacturer);
+        }
+    }
+
+    /// Sends an EMCY and records it in 0x1001 and the 0x1003 history.
+    fn emcy(&mut self, code: u16, manufacturer: [u8; 5]) {
+        let register: u8 = match code >> 12 {
+            0 => 0x00,
+            0x2 => 0x03,
+            0x3 => 0x05,
+            0x4 => 0x09,
+            0x8 if code >> 8 == 0x81 => 0x11,
+            0x8 => 0x21,
+            _ => 0x81,
+        };
+        if code != 0 {
+            for sub in (2..=5u8).rev() {
+                let older = self.store.unsigned(ObjectIndex::new(0x1003, sub - 1));
+                self.store.set(ObjectIndex::new(0x1003, sub), Value::Unsigned(older));
+            }
+            self.store.set(ObjectIndex::new(0x1003, 1), Value::Unsigned(u64::from(code)));
+            let n = (self.store.unsigned(ObjectIndex::new(0x1003, 0)) + 1).min(5);
+            self.store.set(ObjectIndex::new(0x1003, 0), Value::Unsigned(n));
+        }
+        self.store.set(ObjectIndex::new(0x1001, 0), Value::Unsigned(u64::from(register)));
+        let e = crate::canopen::emcy::Emcy { node: self.node, code, register, manufacturer };
+        self.send(Frame::new(cob::emcy(self.node), &e.encode()).expect("8 bytes"));
+    }
+
+    pub fn inject(&mut self, fault: Fault, now: Instant) {
+        self.advance(now);
+        match fault {
+            Fault::DropSdoReplies(n) => self.faults.drop_sdo_replies = n,
+            Fault::DelaySdoReplies(d) => self.faults.sdo_delay = d,
+            Fault::AbortNext { object, code } => self.faults.abort_next = Some((object, code)),
+            Fault::StopHeartbeat => self.faults.heartbeat_stopped = true,
+            Fault::ResumeHeartbeat => {
+                self.faults.heartbeat_stopped = false;
+                self.restart_heartbeat(now);
+            }
+            Fault::Emcy { code, manufacturer } => {
+                self.drive.raise(code, manufacturer);
+                self.announce_faults();
+            }
+            Fault::Reboot => self.reboot(now),
+            Fault::Jam(on) => self.drive.actuator.locked = on,
+        }
+    }
+
+    fn reboot(&mut self, now: Instant) {
+        self.store.reboot();
+        self.drive.reboot();
+        self.faults.heartbeat_stopped = false;
+        self.boot(now);
+    }
+
+    /// A frame from the bus.
+    pub fn handle_frame(&mut self, frame: Frame, now: Instant) {
+        self.advance(now);
+        let id = frame.raw_id();
+        if id == cob::NMT {
+            if let Some((command, target)) = NmtCommand::decode(frame.data())
+                && (target.is_none() || target == Some(self.node))
+            {
+                self.nmt_command(command, now);
+            }
+            return;
+        }
+        if self.nmt == NmtState::Stopped {
+            return;
+        }
+        if id == cob::SDO_RX_BASE + u16::from(self.node.get()) {
+            self.sdo_request(frame.data());
+            return;
+        }
+        if id == cob::SYNC {
+            self.on_sync();
+            return;
+        }
+        if self.nmt == NmtState::Operational {
+            for n in 0..4u8 {
+                let comm = self.store.unsigned(ObjectIndex::new(0x1400 + u16::from(n), 1));
+                if comm & PDO_INVALID == 0 && (comm & 0x7FF) as u16 == id {
+                    self.rpdo(n, frame.data());
+                }
+            }
+        }
+    }
+
+    fn nmt_command(&mut self, command: NmtCommand, now: Instant) {
+        match command {
+            NmtCommand::Start => self.nmt = NmtState::Operational,
+            NmtCommand::Stop => self.nmt = NmtState::Stopped,
+            NmtCommand::PreOperational => self.nmt = NmtState::PreOperational,
+            NmtCommand::ResetNode => self.reboot(now),
+            NmtCommand::ResetCommunication => {
+                self.store.reset_communication();
+                self.boot(now);
+            }
+        }
+    }
+
+    fn sdo_request(&mut self, data: &[u8]) {
+        if self.faults.drop_sdo_replies > 0 {
+            self.faults.drop_sdo_replies -= 1;
+            return;
+        }
+        let is_initiate = data.len() == 8 && matches!(data[0] & wire::CS_MASK, wire::CS_1 | wire::CS_2);
+        if let (true, Some((object, code))) = (is_initiate, self.faults.abort_next) {
+            let asked = ObjectIndex::new(u16::from_le_bytes([data[1], data[2]]), data[3]);
+            if object.is_none_or(|o| o == asked) {
+                self.faults.abort_next = None;
+                let reply = wire::abort(asked, code);
+                self.push_sdo_reply(reply);
+                return;
+            }
+        }
+        let mut server = std::mem::take(&mut self.server);
+        let reply = server.handle(data, self);
+        self.server = server;
+        if let Some(reply) = reply {
+            self.push_sdo_reply(reply);
+        }
+    }
+
+    fn push_sdo_reply(&mut self, reply: [u8; 8]) {
+        let frame = Frame::new(cob::sdo_tx(self.node), &reply).expect("8 bytes");
+        self.out.push_back((self.now + self.faults.sdo_delay, frame));
+    }
+
+    fn rpdo(&mut self, n: u8, data: &[u8]) {
+        let Some(map) = self.mapping(0x1600 + u16::from(n)) else { return };
+        let bytes: usize = map.iter().map(|(_, size)| size).sum();
+        if data.len() != bytes {
+            // CiA 301: a PDO of the wrong length is not applied and is reported.
+            self.emcy(0x8210, [data.len() as u8, bytes as u8, 0, 0, 0]);
+            return;
+        }
+        let trans = self.store.unsigned(ObjectIndex::new(0x1400 + u16::from(n), 2));
+        if trans <= 240 {
+            self.sync_rpdo[usize::from(n)] = Some(data.to_vec());
+        } else {
+            self.apply_rpdo(&map, data);
+        }
+    }
+
+    /// The mapped objects of a mapping record and their sizes in bytes.
+    fn mapping(&self, index: u16) -> Option<Vec<(ObjectIndex, usize)>> {
+        let count = self.store.unsigned(ObjectIndex::new(index, 0)) as u8;
+        (1..=count)
+            .map(|k| {
+                let v = self.store.unsigned(ObjectIndex::new(index, k)) as u32;
+                let o = ObjectIndex::new((v >> 16) as u16, (v >> 8) as u8);
+                Some((o, usize::from((v & 0xFF) as u8 / 8)))
+            })
+            .collect()
+    }
+
+    fn apply_rpdo(&mut self, map: &[(ObjectIndex, usize)], data: &[u8]) {
+        let mut at = 0;
+        for &(o, size) in map {
+            let Ok(e) = self.store.entry(o) else { return };
+            let t = e.data_type;
+            if let Ok(v) = Value::from_bytes(t, &data[at..at + size]) {
+                self.apply(o, v);
+            }
+            at += size;
+        }
+    }
+
+    /// Stores a checked value and runs its side effect.
+    fn apply(&mut self, o: ObjectIndex, v: Value) {
+        let word = v.as_i128().unwrap_or(0);
+        self.store.set(o, v);
+        if o == drive::CONTROLWORD {
+            let store = self.store.clone();
+            self.drive.on_controlword(word as u16, &store);
+            self.drive.cycle(&mut self.store);
+            self.announce_faults();
+        }
+    }
+
+    fn tpdo_data(&self, n: u8) -> Option<Vec<u8>> {
+        let map = self.mapping(0x1A00 + u16::from(n))?;
+        let mut out = Vec::with_capacity(8);
+        for (o, _) in map {
+            let e = self.store.entry(o).ok()?;
+            out.extend(self.store.get(o)?.to_bytes(e.data_type).ok()?);
+        }
+        Some(out)
+    }
+
+    /// TPDO n's COB-ID and transmission type, if it is valid.
+    fn tpdo_params(&self, n: u8) -> Option<(CobId, u64)> {
+        let comm = self.store.unsigned(ObjectIndex::new(0x1800 + u16::from(n), 1));
+        if comm & PDO_INVALID != 0 {
+            return None;
+        }
+        let trans = self.store.unsigned(ObjectIndex::new(0x1800 + u16::from(n), 2));
+        Some((CobId::new((comm & 0x7FF) as u16).ok()?, trans))
+    }
+
+    fn send_tpdo(&mut self, n: u8, cob_id: CobId, data: Vec<u8>) {
+        self.send(Frame::new(cob_id, &data).expect("at most 8 bytes"));
+        self.tpdo_last[usize::from(n)] = Some(data);
+        self.tpdo_last_at[usize::from(n)] = Some(self.now);
+    }
+
+    fn on_sync(&mut self) {
+        if self.nmt != NmtState::Operational {
+            return;
+        }
+        // Synchronous TPDOs sample first, then RPDOs received since the last SYNC apply.
+        for n in 0..4u8 {
+            let Some((cob_id, trans)) = self.tpdo_params(n) else { continue };
+            let Some(data) = self.tpdo_data(n) else { continue };
+            let i = usize::from(n);
+            match trans {
+                0 if self.tpdo_last[i].as_ref() != Some(&data) => self.send_tpdo(n, cob_id, data),
+                1..=240 => {
+                    self.tpdo_sync_count[i] += 1;
+                    if u64::from(self.tpdo_sync_count[i]) >= trans {
+                        self.tpdo_sync_count[i] = 0;
+                        self.send_tpdo(n, cob_id, data);
+                    }
+                }
+                _ => {}
+            }
+        }
+        for n in 0..4u8 {
+            if let Some(data) = self.sync_rpdo[usize::from(n)].take()
+                && let Some(map) = self.mapping(0x1600 + u16::from(n))
+            {
+                self.apply_rpdo(&map, &data);
+            }
+        }
+    }
+
+    /// Event-driven TPDOs (254/255): sent when their data changes, at most once per
+    /// application cycle and not within the inhibit time.
+    fn event_tpdos(&mut self) {
+        if self.nmt != NmtState::Operational {
+            return;
+        }
+        for n in 0..4u8 {
+            let Some((cob_id, trans)) = self.tpdo_params(n) else { continue };
+            if trans < 254 {
+                continue;
+            }
+            let Some(data) = self.tpdo_data(n) else { continue };
+            let inhibit = Duration::from_micros(100 * self.store.unsigned(ObjectIndex::new(0x1800 + u16::from(n), 3)));
+            let free = self.tpdo_last_at[usize::from(n)].is_none_or(|t| self.now >= t + inhibit);
+            if free && self.tpdo_last[usize::from(n)].as_ref() != Some(&data) {
+                self.send_tpdo(n, cob_id, data);
+            }
+        }
+    }
+
+    pub fn handle_timeout(&mut self, now: Instant) {
+        self.advance(now);
+        while let Some(t) = self.heartbeat_next.filter(|&t| t <= now) {
+            if !self.faults.heartbeat_stopped {
+                let f = self.nmt.heartbeat_frame(self.node);
+                self.out.push_back((t, f));
+            }
+            let period = Duration::from_millis(self.store.unsigned(ObjectIndex::new(0x1017, 0)).max(1));
+            self.heartbeat_next = Some(t + period);
+        }
+    }
+
+    /// The next frame due by `now`.
+    pub fn poll_transmit(&mut self, now: Instant) -> Option<Frame> {
+        let pos = self.out.iter().position(|(t, _)| *t <= now)?;
+        self.out.remove(pos).map(|(_, f)| f)
+    }
+
+    pub fn poll_timeout(&self) -> Instant {
+        let mut t = self.next_cycle;
+        if let Some(h) = self.heartbeat_next {
+            t = t.min(h);
+        }
+        if let Some(&(r, _)) = self.out.iter().find(|(r, _)| *r > self.now) {
+            t = t.min(r);
+        }
+        t
+    }
+
+    /// Checks a write to a PDO communication or mapping record.
+    fn check_pdo_write(&self, o: ObjectIndex, v: &Value) -> Result<(), AbortCode> {
+        let value = v.as_i128().unwrap_or(0) as u64;
+        let (comm_index, is_map) = match o.index {
+            0x1400..=0x1403 | 0x1800..=0x1803 => (o.index, false),
+            0x1600..=0x1603 => (o.index - 0x200, true),
+            0x1A00..=0x1A03 => (o.index - 0x200, true),
+            _ => return Ok(()),
+        };
+        let valid = self.store.unsigned(ObjectIndex::new(comm_index, 1)) & PDO_INVALID == 0;
+        if !is_map {
+            if o.sub == 1 {
+                let old = self.store.unsigned(o);
+                // The COB-ID of a valid PDO cannot change (CiA 301).
+                if valid && value & PDO_INVALID == 0 && (old & 0x7FF) != (value & 0x7FF) {
+                    return Err(AbortCode::VALUE_RANGE);
+                }
+                // 11-bit identifiers only (bit 29 set, or bits 11..28, would be 29-bit frames).
+                if value & 0x7FF == 0 || value & 0x3FFF_F800 != 0 {
+                    return Err(AbortCode::VALUE_RANGE);
+                }
+            }
+            return Ok(());
+        }
+        if valid {
+            // Mapping changes only while the PDO is invalid.
+            return Err(AbortCode::PARAMETER_INCOMPATIBLE);
+        }
+        let count = self.store.unsigned(ObjectIndex::new(o.index, 0));
+        if o.sub > 0 {
+            if count != 0 {
+                return Err(AbortCode::PARAMETER_INCOMPATIBLE);
+            }
+            return if value == 0 { Ok(()) } else { self.check_mappable(value as u32, o.index >= 0x1A00).map(|_| ()) };
+        }
+        let mut bits = 0u32;
+        for k in 1..=value as u8 {
+            let entry = self.store.unsigned(ObjectIndex::new(o.index, k)) as u32;
+            bits += self.check_mappable(entry, o.index >= 0x1A00)?;
+        }
+        if bits > 64 {
+            return Err(AbortCode::PDO_TOO_LONG);
+        }
+        Ok(())
+    }
+
+    /// A mapping entry must name a mappable object with its own length; returns the bits.
+    fn check_mappable(&self, entry: u32, transmit: bool) -> Result<u32, AbortCode> {
+        let o = ObjectIndex::new((entry >> 16) as u16, (entry >> 8) as u8);
+        let bits = entry & 0xFF;
+        let e = self.store.entry(o).map_err(|_| AbortCode::NOT_MAPPABLE)?;
+        let right_way = if transmit { e.access.readable() } else { e.access.writable() };
+        let size = e.data_type.size().map(|s| 8 * s as u32);
+        if !e.pdo_mappable || !right_way || size != Some(bits) {
+            return Err(AbortCode::NOT_MAPPABLE);
+        }
+        Ok(bits)
+    }
+}
+
+impl ObjectAccess for SimNode {
+    fn read(&mut self, at: ObjectIndex) -> Result<Vec<u8>, AbortCode> {
+        self.store.read(at)
+    }
+
+    fn check_writable(&mut self, at: ObjectIndex) -> Result<(), AbortCode> {
+        self.store.check_writable(at)
+    }
+
+    fn write(&mut self, at: ObjectIndex, data: &[u8]) -> Result<(), AbortCode> {
+        let v = self.store.check_write(at, data)?;
+        let raw = v.as_i128().unwrap_or(0);
+        match (at.index, at.sub) {
+            (0x1010, 1) => {
+                if raw as u64 != SAVE {
+                    return Err(AbortCode::CANNOT_STORE);
+                }
+                if self.drive.state.power_on() {
+                    return Err(AbortCode::CANNOT_STORE_STATE);
+                }
+                self.store.save();
+                return Ok(());
+            }
+            (0x1011, 1) => {
+                if raw as u64 != LOAD {
+                    return Err(AbortCode::CANNOT_STORE);
+                }
+                self.store.restore_defaults();
+                return Ok(());
+            }
+            (0x1003, 0) if raw != 0 => return Err(AbortCode::VALUE_RANGE),
+            (0x1003, 0) => {
+                for sub in 1..=5 {
+                    self.store.set(ObjectIndex::new(0x1003, sub), Value::Unsigned(0));
+                }
+            }
+            (0x6060, 0) if !drive::SUPPORTED_MODES.contains(&(raw as i8)) => return Err(AbortCode::VALUE_RANGE),
+            _ => self.check_pdo_write(at, &v)?,
+        }
+        self.apply(at, v);
+        if at == ObjectIndex::new(0x1017, 0) {
+            let now = self.now;
+            self.restart_heartbeat(now);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,121 @@
+//! Puts simulated drives on a bus: one task runs every node of one port, feeding them
+//! frames and deadlines and sending what they produce. Tests and the demo steer the
+//! nodes through a [`SimHandle`].
+
+use std::sync::Arc;
+
+use tokio::sync::{mpsc, oneshot};
+use tokio::time::Instant;
+
+use super::faults::Fault;
+use super::node::{SimNode, Snapshot};
+use crate::bus::socketcan::Received;
+use crate::bus::{BusError, BusPort};
+use crate::canopen::NodeId;
+use crate::config::Config;
+use crate::od::ObjectDictionary;
+
+enum SimCommand {
+    Inject(NodeId, Fault),
+    Snapshot(NodeId, oneshot::Sender<Option<Snapshot>>),
+}
+
+/// Steers the simulated drives of one runner.
+#[derive(Debug, Clone)]
+pub struct SimHandle {
+    tx: mpsc::UnboundedSender<SimCommand>,
+}
+
+impl std::fmt::Debug for SimCommand {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SimCommand::Inject(n, fault) => write!(f, "Inject({n}, {fault:?})"),
+            SimCommand::Snapshot(n, _) => write!(f, "Snapshot({n})"),
+        }
+    }
+}
+
+impl SimHandle {
+    pub fn inject(&self, node: NodeId, fault: Fault) {
+        let _ = self.tx.send(SimCommand::Inject(node, fault));
+    }
+
+    pub async fn snapshot(&self, node: NodeId) -> Option<Snapshot> {
+        let (tx, rx) = oneshot::channel();
+        self.tx.send(SimCommand::Snapshot(node, tx)).ok()?;
+        rx.await.ok().flatten()
+    }
+}
+
+/// Starts simulated drives for `nodes` on `port`. The task ends when the handle and
+/// the port are gone, or the port fails.
+pub fn spawn(
+    port: BusPort,
+    config: &Config,
+    od: Arc<ObjectDictionary>,
+    nodes: &[NodeId],
+) -> (SimHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
+    let now = Instant::now().into_std();
+    let sims: Vec<SimNode> = nodes.iter().map(|&n| SimNode::new(n, config, Arc::clone(&od), now)).collect();
+    let (tx, rx) = mpsc::unbounded_channel();
+    (SimHandle { tx }, tokio::spawn(run(port, sims, rx)))
+}
+
+async fn run(
+    mut port: BusPort,
+    mut sims: Vec<SimNode>,
+    mut commands: mpsc::UnboundedReceiver<SimCommand>,
+) -> Result<(), BusError> {
+    let mut commands_open = true;
+    loop {
+        let now = Instant::now().into_std();
+        for s in sims.iter_mut() {
+            while let Some(f) = s.poll_transmit(now) {
+                port.send(f).await?;
+            }
+        }
+        let deadline = sims.iter().map(SimNode::poll_timeout).min().map(Instant::from_std);
+        let timer = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(d).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            received = port.recv() => match received {
+                Ok(Received::Frame(f)) => {
+                    let now = Instant::now().into_std();
+                    for s in sims.iter_mut() {
+                        s.handle_frame(f, now);
+                    }
+                }
+                Ok(Received::Foreign(_)) => {}
+                Err(BusError::Closed) => return Ok(()),
+                Err(e) => return Err(e),
+            },
+            command = commands.recv(), if commands_open => match command {
+                None => commands_open = false,
+                Some(SimCommand::Inject(node, fault)) => {
+                    let now = Instant::now().into_std();
+                    if let Some(s) = sims.iter_mut().find(|s| s.node() == node) {
+                        s.inject(fault, now);
+                    }
+                }
+                Some(SimCommand::Snapshot(node, reply)) => {
+                    let now = Instant::now().into_std();
+                    let snap = sims.iter_mut().find(|s| s.node() == node).map(|s| {
+                        s.handle_timeout(now);
+                        s.snapshot()
+                    });
+                    let _ = reply.send(snap);
+                }
+            },
+            () = timer => {
+                let now = Instant::now().into_std();
+                for s in sims.iter_mut() {
+                    s.handle_timeout(now);
+                }
+            }
+        }
+    }
+}
