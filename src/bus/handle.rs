@@ -16,7 +16,7 @@ use crate::od::{DataType, Entry, LimitError, Value, ValueError};
 /// Why a request through the handle failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RequestError {
-    #[error("{0}")]
+    #[error(transparent)]
     Sdo(#[from] SdoError),
     #[error("node {node}, {object}: {source}")]
     Value { node: NodeId, object: ObjectIndex, source: ValueError },

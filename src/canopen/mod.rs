@@ -4,6 +4,7 @@
 //! frames, events and the next deadline.
 
 pub mod cob;
+pub mod describe;
 pub mod frame;
 pub mod sdo;
 pub mod types;

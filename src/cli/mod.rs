@@ -1,7 +1,12 @@
 //! The command line: one file per subcommand. Each returns an exit code or an error
 //! for `main` to print once.
 
+pub mod bench;
+pub mod bus_arg;
 pub mod gains;
+pub mod monitor;
+pub mod nmt;
+pub mod sdo;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -23,6 +28,14 @@ pub struct Cli {
 pub enum Command {
     /// Convert the controller gains to EPOS units and check them against the drive's object dictionary.
     Gains(gains::GainsArgs),
+    /// Read or write one object of one drive over SDO.
+    Sdo(sdo::SdoArgs),
+    /// Send an NMT command to one node or to all.
+    Nmt(nmt::NmtArgs),
+    /// Print decoded bus traffic, live or from a candump log.
+    Monitor(monitor::MonitorArgs),
+    /// Measure the communication layer.
+    Bench(bench::BenchArgs),
 }
 
 /// Options every subcommand that reads a configuration shares.
@@ -36,5 +49,9 @@ pub struct ConfigArg {
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Gains(args) => gains::run(&args),
+        Command::Sdo(args) => sdo::run(&args),
+        Command::Nmt(args) => nmt::run(&args),
+        Command::Monitor(args) => monitor::run(&args),
+        Command::Bench(args) => bench::run(&args),
     }
 }

@@ -1,0 +1,114 @@
+//! A passive decoder: one line of text for any frame, for `morphd monitor` and replays.
+//! Object names come from a dictionary when one is given.
+
+use super::cob::{self, CobKind};
+use super::emcy::Emcy;
+use super::nmt::{NmtCommand, NmtState};
+use super::sdo::{AbortCode, wire};
+use super::{Frame, ObjectIndex};
+use crate::od::ObjectDictionary;
+
+fn name(od: Option<&ObjectDictionary>, at: ObjectIndex) -> String {
+    match od.and_then(|od| od.entry(at)) {
+        Some(e) => format!("{at} {}", e.name),
+        None => at.to_string(),
+    }
+}
+
+fn hex(data: &[u8]) -> String {
+    data.iter().map(|b| format!("{b:02X}")).collect::<Vec<_>>().join(" ")
+}
+
+/// Describes an SDO frame; `request` is true for client -> server.
+fn sdo(data: &[u8], request: bool, od: Option<&ObjectDictionary>) -> String {
+    if data.len() != 8 {
+        return format!("malformed ({} bytes, 8 expected): {}", data.len(), hex(data));
+    }
+    let p: [u8; 8] = data.try_into().expect("8 bytes");
+    let at = wire::object_of(&p);
+    let cs = p[0] & wire::CS_MASK;
+    let expedited = p[0] & 0x02 != 0;
+    let sized = p[0] & 0x01 != 0;
+    let exp_len = if sized { 4 - ((p[0] >> 2) & 3) as usize } else { 4 };
+    let size = u32::from_le_bytes([p[4], p[5], p[6], p[7]]);
+    let seg = || {
+        let n = 7 - ((p[0] >> 1) & 7) as usize;
+        let last = if p[0] & 1 != 0 { ", last" } else { "" };
+        format!("toggle {}{last}: {}", (p[0] >> 4) & 1, hex(&p[1..1 + n]))
+    };
+    match (request, cs) {
+        (_, wire::CS_ABORT) => format!("abort {} {}", name(od, at), AbortCode(size)),
+        (true, wire::CS_1) if expedited => format!("write {} = {}", name(od, at), hex(&p[4..4 + exp_len])),
+        (true, wire::CS_1) => {
+            format!("write {} (segmented, {} bytes)", name(od, at), if sized { size.to_string() } else { "?".into() })
+        }
+        (true, wire::CS_2) => format!("read {}", name(od, at)),
+        (true, wire::CS_3) => format!("upload segment request, toggle {}", (p[0] >> 4) & 1),
+        (true, wire::CS_SEGMENT_DATA) => format!("download segment, {}", seg()),
+        (false, wire::CS_3) => format!("write {} ok", name(od, at)),
+        (false, wire::CS_2) if expedited => format!("read {} = {}", name(od, at), hex(&p[4..4 + exp_len])),
+        (false, wire::CS_2) => {
+            format!("read {} (segmented, {} bytes)", name(od, at), if sized { size.to_string() } else { "?".into() })
+        }
+        (false, wire::CS_SEGMENT_DATA) => format!("upload segment, {}", seg()),
+        (false, wire::CS_1) => format!("download segment ok, toggle {}", (p[0] >> 4) & 1),
+        _ => format!("command 0x{:02X} (block transfer or reserved): {}", p[0], hex(data)),
+    }
+}
+
+/// One line describing a frame.
+pub fn describe(frame: &Frame, od: Option<&ObjectDictionary>) -> String {
+    let d = frame.data();
+    if frame.is_remote() {
+        return format!("remote request on {}", frame.id());
+    }
+    match cob::classify(frame.id()) {
+        CobKind::Nmt => match NmtCommand::decode(d) {
+            Some((c, Some(n))) => format!("NMT {c} node {n}"),
+            Some((c, None)) => format!("NMT {c} all nodes"),
+            None => format!("NMT malformed: {}", hex(d)),
+        },
+        CobKind::Sync => "SYNC".to_string(),
+        CobKind::Emcy(node) => match Emcy::decode(node, d) {
+            Ok(e) => e.to_string(),
+            Err(e) => e.to_string(),
+        },
+        CobKind::Tpdo(k, node) => format!("node {node} TPDO{k}: {}", hex(d)),
+        CobKind::Rpdo(k, node) => format!("node {node} RPDO{k}: {}", hex(d)),
+        CobKind::SdoRx(node) => format!("node {node} SDO request: {}", sdo(d, true, od)),
+        CobKind::SdoTx(node) => format!("node {node} SDO reply: {}", sdo(d, false, od)),
+        CobKind::Heartbeat(node) => match NmtState::from_heartbeat(d) {
+            Some(NmtState::BootUp) => format!("node {node} boot-up"),
+            Some(s) => format!("node {node} heartbeat: {s}"),
+            None => format!("node {node} heartbeat malformed: {}", hex(d)),
+        },
+        CobKind::Other => format!("{}: {}", frame.id(), hex(d)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lines_for_each_kind() {
+        let od = crate::od::epos2();
+        let f = |id, d: &[u8]| describe(&Frame::internal(id, d), Some(&od));
+        assert_eq!(f(0x000, &[0x01, 0x02]), "NMT start node 2");
+        assert_eq!(f(0x080, &[]), "SYNC");
+        assert!(f(0x081, &[0x11, 0x86, 0x20, 0, 0, 0, 0, 0]).contains("following error"));
+        assert_eq!(f(0x701, &[0x05]), "node 1 heartbeat: operational");
+        assert_eq!(f(0x701, &[0x00]), "node 1 boot-up");
+        assert_eq!(
+            f(0x601, &[0x40, 0xF6, 0x60, 0x01, 0, 0, 0, 0]),
+            "node 1 SDO request: read 0x60F6:01 Current Regulator P-Gain"
+        );
+        assert_eq!(
+            f(0x581, &[0x4B, 0xF6, 0x60, 0x01, 0x67, 0x01, 0, 0]),
+            "node 1 SDO reply: read 0x60F6:01 Current Regulator P-Gain = 67 01"
+        );
+        let abort = f(0x581, &[0x80, 0xF9, 0x60, 0x01, 0x31, 0x00, 0x09, 0x06]);
+        assert!(abort.contains("abort 0x60F9:01") && abort.contains("too high"), "{abort}");
+        assert_eq!(f(0x182, &[1, 2]), "node 2 TPDO1: 01 02");
+    }
+}

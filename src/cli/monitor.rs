@@ -1,0 +1,82 @@
+//! `morphd monitor`: decoded bus traffic, live or from a candump log.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use anyhow::Context;
+
+use super::ConfigArg;
+use super::bus_arg::{BusArg, load_od, runtime};
+use crate::bus::candump::{self, LogRecord};
+use crate::bus::socketcan::Received;
+use crate::canopen::describe::describe;
+
+#[derive(Debug, clap::Args)]
+pub struct MonitorArgs {
+    #[command(flatten)]
+    pub config: ConfigArg,
+    #[command(flatten)]
+    pub bus: BusArg,
+    /// Decode this candump log (`candump -l` format) instead of a live bus.
+    #[arg(long, value_name = "FILE", conflicts_with = "bus")]
+    pub replay: Option<PathBuf>,
+    /// Object names from this EDS/DCF (default: the configured one).
+    #[arg(long, value_name = "FILE")]
+    pub eds: Option<PathBuf>,
+    /// Stop after this many frames.
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+}
+
+pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
+    let config = crate::config::load_or_builtin(args.config.config.as_deref())?;
+    let od = match &args.eds {
+        Some(p) => std::sync::Arc::new(crate::od::eds::load(p)?),
+        None => load_od(&config)?,
+    };
+    let mut out = std::io::stdout().lock();
+    if let Some(path) = &args.replay {
+        let file = path.display().to_string();
+        let f = std::fs::File::open(path).with_context(|| format!("opening {file}"))?;
+        let records = candump::read_all(std::io::BufReader::new(f), &file)?;
+        for r in records.iter().take(args.count.map_or(usize::MAX, |c| c as usize)) {
+            writeln!(out, "{}  {}", r.to_line(), describe(&r.frame, Some(&od)))?;
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    runtime()?.block_on(async {
+        let mut opened = args.bus.open(&config, &od)?;
+        let deadline = args.seconds.map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s));
+        let mut seen = 0u64;
+        loop {
+            if args.count.is_some_and(|c| seen >= c) {
+                break;
+            }
+            let received = match deadline {
+                Some(d) => match tokio::time::timeout_at(d, opened.port.recv()).await {
+                    Ok(r) => r,
+                    Err(_) => break,
+                },
+                None => tokio::select! {
+                    r = opened.port.recv() => r,
+                    _ = tokio::signal::ctrl_c() => break,
+                },
+            };
+            match received? {
+                Received::Frame(frame) => {
+                    let time = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default();
+                    let r = LogRecord { time, iface: opened.name.clone(), frame };
+                    writeln!(out, "{}  {}", r.to_line(), describe(&frame, Some(&od)))?;
+                    seen += 1;
+                }
+                Received::Foreign(what) => writeln!(out, "(not CANopen) {what}")?,
+            }
+        }
+        Ok(ExitCode::SUCCESS)
+    })
+}

@@ -1,0 +1,83 @@
+//! The commissioning engineer's tools on the in-process bus (`--bus mem` simulates the
+//! configured drives), and their errors.
+
+use std::process::{Command, Output};
+
+fn morphd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_morphd")).args(args).output().unwrap()
+}
+
+fn out(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn err(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn sdo_read_and_write() {
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "3", "read", "0x1000", "0"]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(out(&o).contains("= 131474 (0x20192) (UNSIGNED32)"), "{}", out(&o));
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "1", "write", "0x60F6", "1", "u16", "359"]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(out(&o).contains("<- 359"));
+}
+
+#[test]
+fn sdo_errors_are_named() {
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "1", "read", "0x5000", "0", "u8"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("0x06020000 (object does not exist"), "{}", err(&o));
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "1", "write", "0x60F9", "1", "u16", "65355"]);
+    assert!(err(&o).contains("above the high limit 32767"), "{}", err(&o));
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "1", "write", "0x6040", "0", "u16", "70000"]);
+    assert!(err(&o).contains("does not fit UNSIGNED16"), "{}", err(&o));
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "0", "read", "0x1000", "0"]);
+    assert!(err(&o).contains("1..=127"), "{}", err(&o));
+    let o = morphd(&["sdo", "--bus", "nosuchcan9", "--node", "1", "read", "0x1000", "0"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("nosuchcan9"), "{}", err(&o));
+    // A node that is not there times out, with the abort sent.
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "9", "read", "0x1000", "0"]);
+    assert!(err(&o).contains("no answer within"), "{}", err(&o));
+}
+
+#[test]
+fn nmt_and_monitor() {
+    let o = morphd(&["nmt", "--bus", "mem", "start", "--node", "2"]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(out(&o).contains("NMT start sent to node 2"));
+    let o = morphd(&["monitor", "--bus", "mem", "--count", "4"]);
+    assert!(o.status.success(), "{}", err(&o));
+    let text = out(&o);
+    for n in 1..=4 {
+        assert!(text.contains(&format!("70{n}#00  node {n} boot-up")), "{text}");
+    }
+}
+
+#[test]
+fn monitor_replays_a_candump_log_and_reports_bad_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("run.log");
+    std::fs::write(&log, "(1.000000) vcan0 601#40F6600100000000\n(1.000100) vcan0 581#4BF6600167010000\n(1.000200) vcan0 081#1186200000000000\n").unwrap();
+    let o = morphd(&["monitor", "--replay", log.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", err(&o));
+    let text = out(&o);
+    assert!(text.contains("read 0x60F6:01 Current Regulator P-Gain = 67 01"), "{text}");
+    assert!(text.contains("following error"), "{text}");
+    std::fs::write(&log, "(1.000000) vcan0 601#40F6600100000000\n(1.000100) vcan0 58#4B\n").unwrap();
+    let o = morphd(&["monitor", "--replay", log.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("run.log:2:"), "{}", err(&o));
+}
+
+#[test]
+fn bench_sdo_prints_json_last() {
+    let o = morphd(&["bench", "sdo", "--bus", "mem", "--node", "1", "--count", "200"]);
+    assert!(o.status.success(), "{}", err(&o));
+    let last = out(&o).lines().last().unwrap().to_string();
+    let v: serde_json::Value = serde_json::from_str(&last).unwrap();
+    assert!(v["round_trips_per_s"].as_f64().unwrap() > 0.0);
+}
