@@ -81,3 +81,58 @@ fn bench_sdo_prints_json_last() {
     let v: serde_json::Value = serde_json::from_str(&last).unwrap();
     assert!(v["round_trips_per_s"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn simulate_writes_csv_and_svg() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("step.csv");
+    let svg = dir.path().join("step.svg");
+    let o = morphd(&[
+        "simulate",
+        "step",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--svg",
+        svg.to_str().unwrap(),
+        "--seconds",
+        "12",
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(morphd::sim::offline::CSV_HEADER));
+    let last: Vec<f64> = text.lines().last().unwrap().split(',').map(|x| x.parse().unwrap()).collect();
+    assert!((last[2] - 2.0).abs() < 0.005, "final position {}", last[2]);
+    let picture = std::fs::read_to_string(&svg).unwrap();
+    assert_eq!(picture.matches("<path").count(), 5);
+    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper-gains.toml");
+    let o = morphd(&["simulate", "ramp", "-c", paper, "--csv", csv.to_str().unwrap(), "--svg", svg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("65355"), "{}", err(&o));
+    let o = morphd(&[
+        "simulate",
+        "ramp",
+        "-c",
+        paper,
+        "--si-gains",
+        "--seconds",
+        "5",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let o =
+        morphd(&["simulate", "step", "--step-mm", "5", "--csv", csv.to_str().unwrap(), "--svg", svg.to_str().unwrap()]);
+    assert!(err(&o).contains("-3..+3"), "{}", err(&o));
+}
+
+#[test]
+fn sim_refuses_the_in_process_bus() {
+    let o = morphd(&["sim", "--bus", "mem"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("morphd demo"), "{}", err(&o));
+    let o = morphd(&["sim", "--bus", "vcan0", "--fault", "2:explode"]);
+    assert!(err(&o).contains("unknown fault"), "{}", err(&o));
+}

@@ -7,6 +7,8 @@ pub mod gains;
 pub mod monitor;
 pub mod nmt;
 pub mod sdo;
+pub mod sim;
+pub mod simulate;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -36,6 +38,10 @@ pub enum Command {
     Monitor(monitor::MonitorArgs),
     /// Measure the communication layer.
     Bench(bench::BenchArgs),
+    /// Run simulated EPOS2 drives on a SocketCAN interface until interrupted.
+    Sim(sim::SimArgs),
+    /// Run the actuator model offline; write the response as CSV and SVG.
+    Simulate(simulate::SimulateArgs),
 }
 
 /// Options every subcommand that reads a configuration shares.
@@ -53,5 +59,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Nmt(args) => nmt::run(&args),
         Command::Monitor(args) => monitor::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Sim(args) => sim::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
     }
 }

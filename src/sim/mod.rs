@@ -7,6 +7,8 @@ pub mod drive;
 pub mod faults;
 pub mod lvdt;
 pub mod node;
+pub mod offline;
+pub mod plot;
 pub mod profile;
 pub mod runner;
 pub mod store;

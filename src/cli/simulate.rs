@@ -1,0 +1,109 @@
+//! `morphd simulate step|ramp`: the actuator model offline, written as CSV and SVG
+//! (the paper's Fig. 10 and Fig. 11).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+
+use super::ConfigArg;
+use super::bus_arg::load_od;
+use crate::sim::offline::{self, CSV_HEADER, GainSource, Scenario};
+use crate::sim::plot::{Panel, Series, svg};
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum Kind {
+    /// A position step (Fig. 10).
+    Step,
+    /// Repeated ramps between -3 and +3 mm (Fig. 11).
+    Ramp,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SimulateArgs {
+    pub kind: Kind,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    #[arg(long, value_name = "FILE")]
+    pub csv: PathBuf,
+    #[arg(long, value_name = "FILE")]
+    pub svg: PathBuf,
+    /// Length of the run in seconds (default: 10 for a step, 40 for the ramps).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Step height in mm (within the actuation limits -3..+3).
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
+    pub step_mm: f64,
+    /// Use the configured SI gains unrounded, even ones no drive would accept
+    /// (the paper's Simulink model); default: the EPOS values a drive would apply.
+    #[arg(long)]
+    pub si_gains: bool,
+}
+
+pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
+    let config = crate::config::load_or_builtin(args.config.config.as_deref())?;
+    let od = load_od(&config)?;
+    if !(-3.0..=3.0).contains(&args.step_mm) || args.step_mm == 0.0 {
+        anyhow::bail!(
+            "--step-mm {} is not accepted: a non-zero step within the actuation limits -3..+3 mm",
+            args.step_mm
+        );
+    }
+    let (scenario, default_s) = match args.kind {
+        Kind::Step => (Scenario::Step { height_mm: args.step_mm, at_s: 0.5 }, 10.0),
+        Kind::Ramp => (Scenario::Ramp, 40.0),
+    };
+    let seconds = args.seconds.unwrap_or(default_s);
+    if !(seconds > 0.0 && seconds <= 3600.0) {
+        anyhow::bail!("--seconds {seconds} is not accepted: 0 < seconds <= 3600");
+    }
+    let source = if args.si_gains { GainSource::Si } else { GainSource::Drive };
+    let gains = offline::loop_gains(&config, &od, source)?;
+    let samples = offline::run(&config, gains, scenario, seconds, 0.005);
+    let mut csv = String::with_capacity(samples.len() * 64);
+    csv.push_str(CSV_HEADER);
+    csv.push('\n');
+    for s in &samples {
+        csv.push_str(&s.csv());
+        csv.push('\n');
+    }
+    std::fs::write(&args.csv, csv).with_context(|| format!("writing {}", args.csv.display()))?;
+    let pts = |f: fn(&offline::Sample) -> f64| samples.iter().map(|s| (s.t_s, f(s))).collect::<Vec<_>>();
+    let panels = [
+        Panel {
+            y_label: "linear position [mm]",
+            series: vec![
+                Series { name: "desired (reference)", color: "#d62728", points: pts(|s| s.reference_mm) },
+                Series { name: "obtained (actuator)", color: "#1f77b4", points: pts(|s| s.position_mm) },
+                Series { name: "skin (LVDT)", color: "#2ca02c", points: pts(|s| s.skin_mm) },
+            ],
+        },
+        Panel {
+            y_label: "motor speed [rpm]",
+            series: vec![
+                Series {
+                    name: "reference (position controller output)",
+                    color: "#d62728",
+                    points: pts(|s| s.speed_reference_rpm),
+                },
+                Series { name: "obtained", color: "#1f77b4", points: pts(|s| s.speed_rpm) },
+            ],
+        },
+    ];
+    let title = match args.kind {
+        Kind::Step => format!("Position step of {} mm (cf. paper Fig. 10), {}", args.step_mm, config.source),
+        Kind::Ramp => format!("Ramps between -3 and +3 mm (cf. paper Fig. 11), {}", config.source),
+    };
+    std::fs::write(&args.svg, svg(&title, "time [s]", &panels))
+        .with_context(|| format!("writing {}", args.svg.display()))?;
+    let last = samples.last().expect("at least one sample");
+    println!(
+        "{} samples over {seconds} s written to {} and {}; final position {:.4} mm for a reference of {:.4} mm",
+        samples.len(),
+        args.csv.display(),
+        args.svg.display(),
+        last.position_mm,
+        last.reference_mm
+    );
+    Ok(ExitCode::SUCCESS)
+}
