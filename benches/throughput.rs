@@ -14,12 +14,17 @@ use morphd::canopen::sdo::SdoConfig;
 use morphd::canopen::{CobId, Frame, NodeId, ObjectIndex};
 
 fn report(name: &str, count: u64, took: Duration, unit: &str) {
-    println!("{name:<48} {:>14.0} {unit}/s   ({count} in {:.3} s)", count as f64 / took.as_secs_f64(), took.as_secs_f64());
+    println!(
+        "{name:<48} {:>14.0} {unit}/s   ({count} in {:.3} s)",
+        count as f64 / took.as_secs_f64(),
+        took.as_secs_f64()
+    );
 }
 
 fn router() {
     let mut m = Master::new(SdoConfig::default());
-    let frames: Vec<Frame> = (0..4u16).map(|n| Frame::new(CobId::new(0x181 + n).unwrap(), &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap()).collect();
+    let frames: Vec<Frame> =
+        (0..4u16).map(|n| Frame::new(CobId::new(0x181 + n).unwrap(), &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap()).collect();
     let now = Instant::now();
     let total = 20_000_000u64;
     let t0 = Instant::now();
@@ -70,7 +75,8 @@ fn sdo_round_trips(rt: &tokio::runtime::Runtime) {
         let config = morphd::config::builtin();
         let bus = MemoryBus::new();
         let n = NodeId::new(1).unwrap();
-        let (_sims, _t) = morphd::sim::runner::spawn(BusPort::Memory(bus.port()), &config, Arc::new(morphd::od::epos2()), &[n]);
+        let (_sims, _t) =
+            morphd::sim::runner::spawn(BusPort::Memory(bus.port()), &config, Arc::new(morphd::od::epos2()), &[n]);
         let (h, _task) = bus::spawn(BusPort::Memory(bus.port()), SdoConfig::default());
         let at = ObjectIndex::new(0x1000, 0);
         h.upload(n, at).await.unwrap();
@@ -82,7 +88,8 @@ fn sdo_round_trips(rt: &tokio::runtime::Runtime) {
         report("SDO expedited reads, in-process, one node", count, t0.elapsed(), "round trips");
         // Four nodes at once: one SDO channel each.
         let nodes: Vec<NodeId> = (2..=5).map(|k| NodeId::new(k).unwrap()).collect();
-        let (_sims4, _t4) = morphd::sim::runner::spawn(BusPort::Memory(bus.port()), &config, Arc::new(morphd::od::epos2()), &nodes);
+        let (_sims4, _t4) =
+            morphd::sim::runner::spawn(BusPort::Memory(bus.port()), &config, Arc::new(morphd::od::epos2()), &nodes);
         let t0 = Instant::now();
         let mut tasks = Vec::new();
         for &node in &nodes {
@@ -102,7 +109,9 @@ fn sdo_round_trips(rt: &tokio::runtime::Runtime) {
 
 fn physics() {
     let config = morphd::config::builtin();
-    let gains = morphd::sim::offline::loop_gains(&config, &morphd::od::epos2(), morphd::sim::offline::GainSource::Drive).unwrap();
+    let gains =
+        morphd::sim::offline::loop_gains(&config, &morphd::od::epos2(), morphd::sim::offline::GainSource::Drive)
+            .unwrap();
     let t0 = Instant::now();
     let samples = morphd::sim::offline::run(&config, gains, morphd::sim::offline::Scenario::Ramp, 20.0, 1.0);
     let steps = (20.0 / config.sim.time_step.as_secs_f64()) as u64;

@@ -9,6 +9,7 @@ pub mod canopen;
 pub mod cia402;
 pub mod cli;
 pub mod config;
+pub mod daemon;
 pub mod gains;
 pub mod od;
 pub mod sim;

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod bus_arg;
+pub mod commission;
 pub mod gains;
 pub mod monitor;
 pub mod nmt;
@@ -30,6 +31,8 @@ pub struct Cli {
 pub enum Command {
     /// Convert the controller gains to EPOS units and check them against the drive's object dictionary.
     Gains(gains::GainsArgs),
+    /// Commission the drives: identity, parameters, gains, PDOs; verify; store; DCF.
+    Commission(commission::CommissionArgs),
     /// Read or write one object of one drive over SDO.
     Sdo(sdo::SdoArgs),
     /// Send an NMT command to one node or to all.
@@ -55,6 +58,7 @@ pub struct ConfigArg {
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Gains(args) => gains::run(&args),
+        Command::Commission(args) => commission::run(&args),
         Command::Sdo(args) => sdo::run(&args),
         Command::Nmt(args) => nmt::run(&args),
         Command::Monitor(args) => monitor::run(&args),

@@ -1,5 +1,6 @@
 //! Object dictionaries: the EDS/DCF reader, the dictionary model, typed values.
 
+pub mod dcf;
 pub mod dictionary;
 pub mod eds;
 pub mod ini;

@@ -17,6 +17,11 @@ pub enum Fault {
         object: Option<ObjectIndex>,
         code: AbortCode,
     },
+    /// Answer the next SDO write (download) to `object` with this abort.
+    AbortNextWrite {
+        object: ObjectIndex,
+        code: AbortCode,
+    },
     StopHeartbeat,
     ResumeHeartbeat,
     /// Raise an EMCY with this code and enter the CiA 402 fault state.
@@ -36,6 +41,7 @@ pub struct FaultState {
     pub drop_sdo_replies: u32,
     pub sdo_delay: Duration,
     pub abort_next: Option<(Option<ObjectIndex>, AbortCode)>,
+    pub abort_next_write: Option<(ObjectIndex, AbortCode)>,
     pub heartbeat_stopped: bool,
 }
 

@@ -198,6 +198,7 @@ impl SimNode {
             Fault::DropSdoReplies(n) => self.faults.drop_sdo_replies = n,
             Fault::DelaySdoReplies(d) => self.faults.sdo_delay = d,
             Fault::AbortNext { object, code } => self.faults.abort_next = Some((object, code)),
+            Fault::AbortNextWrite { object, code } => self.faults.abort_next_write = Some((object, code)),
             Fault::StopHeartbeat => self.faults.heartbeat_stopped = true,
             Fault::ResumeHeartbeat => {
                 self.faults.heartbeat_stopped = false;
@@ -277,6 +278,15 @@ impl SimNode {
                 self.faults.abort_next = None;
                 let reply = wire::abort(asked, code);
                 self.push_sdo_reply(reply);
+                return;
+            }
+        }
+        let is_download = data.len() == 8 && data[0] & wire::CS_MASK == wire::CS_1;
+        if let (true, Some((object, code))) = (is_download, self.faults.abort_next_write) {
+            let asked = ObjectIndex::new(u16::from_le_bytes([data[1], data[2]]), data[3]);
+            if object == asked {
+                self.faults.abort_next_write = None;
+                self.push_sdo_reply(wire::abort(asked, code));
                 return;
             }
         }

@@ -1,0 +1,302 @@
+//! Commissioning: for each drive, concurrently, check presence and identity, go
+//! pre-operational, write what the plan says (only what differs, so a second run changes
+//! nothing), read every value back, store on request, and write a DCF of what is on the
+//! drive. It touches configuration objects only and never enables the power stage.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use super::plan::{DrivePlan, plan};
+use crate::bus::{BusHandle, RequestError};
+use crate::canopen::nmt::NmtCommand;
+use crate::canopen::pdo::PdoConfig;
+use crate::canopen::{NodeId, ObjectIndex};
+use crate::config::Config;
+use crate::od::{DataType, ObjectDictionary, Value};
+
+/// How commissioning of one drive ended.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case", tag = "status", content = "detail")]
+pub enum Outcome {
+    Ok,
+    /// It does not answer.
+    Absent(String),
+    WrongIdentity(String),
+    /// A write or read-back failed: object, value and the reason (abort code).
+    Failed(String),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DriveReport {
+    pub node: NodeId,
+    pub name: String,
+    pub outcome: Outcome,
+    pub written: usize,
+    pub unchanged: usize,
+    pub verified: usize,
+    pub stored: bool,
+    pub dcf: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    pub store: bool,
+    pub dcf_out: Option<PathBuf>,
+}
+
+/// The whole run's report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    pub drives: Vec<DriveReport>,
+}
+
+impl Report {
+    pub fn all_ok(&self) -> bool {
+        self.drives.iter().all(|d| d.outcome == Outcome::Ok)
+    }
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{:<5} {:<8} {:>7} {:>9} {:>8} {:<6} result",
+            "node", "name", "written", "unchanged", "verified", "stored"
+        )?;
+        for d in &self.drives {
+            let result = match &d.outcome {
+                Outcome::Ok => "ok".to_string(),
+                Outcome::Absent(s) => format!("ABSENT: {s}"),
+                Outcome::WrongIdentity(s) => format!("WRONG IDENTITY: {s}"),
+                Outcome::Failed(s) => format!("FAILED: {s}"),
+            };
+            writeln!(
+                f,
+                "{:<5} {:<8} {:>7} {:>9} {:>8} {:<6} {result}",
+                d.node.to_string(),
+                d.name,
+                d.written,
+                d.unchanged,
+                d.verified,
+                if d.stored { "yes" } else { "no" }
+            )?;
+        }
+        Ok(())
+    }
+}
+
+const SAVE: u64 = 0x6576_6173;
+
+struct Job<'a> {
+    h: &'a BusHandle,
+    od: &'a ObjectDictionary,
+    node: NodeId,
+    report: DriveReport,
+}
+
+fn same(a: &Value, b: &Value) -> bool {
+    a == b || a.numeric_cmp(b) == Some(std::cmp::Ordering::Equal)
+}
+
+impl Job<'_> {
+    fn entry_type(&self, at: ObjectIndex) -> DataType {
+        self.od.entry(at).map_or(DataType::Unsigned32, |e| e.data_type)
+    }
+
+    async fn read(&self, at: ObjectIndex) -> Result<Value, RequestError> {
+        match self.od.entry(at) {
+            Some(e) => self.h.read_entry(self.node, e).await,
+            None => self.h.read(self.node, at, DataType::Unsigned32).await,
+        }
+    }
+
+    async fn write(&self, at: ObjectIndex, v: &Value) -> Result<(), RequestError> {
+        match self.od.entry(at) {
+            Some(e) => self.h.write_entry(self.node, e, v).await,
+            None => self.h.write(self.node, at, v, DataType::Unsigned32).await,
+        }
+    }
+
+    /// Writes `v` unless the drive already holds it.
+    async fn ensure(&mut self, at: ObjectIndex, v: &Value, what: &str) -> Result<(), String> {
+        let current = self.read(at).await.map_err(|e| format!("reading {at} ({what}): {e}"))?;
+        if same(&current, v) {
+            self.report.unchanged += 1;
+            return Ok(());
+        }
+        self.write(at, v).await.map_err(|e| format!("writing {at} ({what}) = {v}: {e}"))?;
+        self.report.written += 1;
+        Ok(())
+    }
+
+    /// The PDO as it should end up, entry by entry (COB-ID, type, count, mapping).
+    fn pdo_final(pdo: &PdoConfig) -> Vec<(ObjectIndex, Value)> {
+        let comm = pdo.communication_index();
+        let map = pdo.mapping_index();
+        let mut v = vec![
+            (ObjectIndex::new(comm, 1), Value::Unsigned(u64::from(pdo.cob_id.raw()))),
+            (ObjectIndex::new(comm, 2), Value::Unsigned(u64::from(pdo.transmission.to_byte()))),
+            (ObjectIndex::new(map, 0), Value::Unsigned(pdo.map.entries.len() as u64)),
+        ];
+        for (i, m) in pdo.map.entries.iter().enumerate() {
+            v.push((ObjectIndex::new(map, i as u8 + 1), Value::Unsigned(u64::from(m.mapping_value()))));
+        }
+        v
+    }
+
+    async fn pdo(&mut self, pdo: &PdoConfig) -> Result<(), String> {
+        let want = Self::pdo_final(pdo);
+        let mut differs = false;
+        for (at, v) in &want {
+            let got = self.read(*at).await.map_err(|e| format!("reading {at}: {e}"))?;
+            differs |= !same(&got, v);
+        }
+        if !differs {
+            self.report.unchanged += want.len();
+            return Ok(());
+        }
+        let writes = pdo.writes().map_err(|e| e.to_string())?;
+        for (at, v, t) in writes {
+            debug_assert_eq!(t, self.entry_type(at));
+            self.write(at, &v)
+                .await
+                .map_err(|e| format!("PDO sequence: writing {at} = 0x{:X}: {e}", v.as_i128().unwrap_or(0)))?;
+        }
+        self.report.written += want.len();
+        Ok(())
+    }
+
+    async fn verify(&mut self, expected: &[(ObjectIndex, Value)]) -> Result<(), String> {
+        for (at, v) in expected {
+            let got = self.read(*at).await.map_err(|e| format!("read-back of {at}: {e}"))?;
+            if !same(&got, v) {
+                return Err(format!("read-back of {at}: the drive holds {got}, {v} was written"));
+            }
+            self.report.verified += 1;
+        }
+        Ok(())
+    }
+
+    async fn dcf(&mut self, dir: &Path, bitrate: u32) -> Result<PathBuf, String> {
+        let mut values = BTreeMap::new();
+        for e in crate::od::dcf::readable_entries(self.od) {
+            // An object the drive does not have is left out of the DCF, not invented.
+            if let Ok(v) = self.h.read_entry(self.node, e).await {
+                values.insert(e.index, v);
+            }
+        }
+        let text = crate::od::dcf::write(self.od, self.node, &self.report.name, bitrate / 1000, &values);
+        let path = dir.join(format!("node{}-{}.dcf", self.node, self.report.name));
+        std::fs::write(&path, text).map_err(|e| format!("writing {}: {e}", path.display()))?;
+        Ok(path)
+    }
+
+    async fn run(&mut self, p: &DrivePlan, config: &Config, opts: &Options) -> Result<(), Outcome> {
+        let id = &config.identity;
+        let vendor = self.h.read(self.node, ObjectIndex::new(0x1018, 1), DataType::Unsigned32).await;
+        let vendor = match vendor {
+            Ok(v) => v,
+            Err(RequestError::Sdo(crate::canopen::sdo::SdoError::Timeout { .. })) => {
+                return Err(Outcome::Absent(format!("node {} does not answer SDO (0x1018:01)", self.node)));
+            }
+            Err(e) => return Err(Outcome::Failed(format!("reading the identity: {e}"))),
+        };
+        let product = self
+            .h
+            .read(self.node, ObjectIndex::new(0x1018, 2), DataType::Unsigned32)
+            .await
+            .map_err(|e| Outcome::Failed(format!("reading 0x1018:02: {e}")))?;
+        if !same(&vendor, &Value::Unsigned(u64::from(id.vendor_id)))
+            || !same(&product, &Value::Unsigned(u64::from(id.product_code)))
+        {
+            return Err(Outcome::WrongIdentity(format!(
+                "vendor 0x{:08X}, product 0x{:08X}; the configuration expects vendor 0x{:08X}, product 0x{:08X}: nothing was written",
+                vendor.as_i128().unwrap_or(0),
+                product.as_i128().unwrap_or(0),
+                id.vendor_id,
+                id.product_code
+            )));
+        }
+        self.h.nmt(NmtCommand::PreOperational, Some(self.node)).await.map_err(|e| Outcome::Failed(e.to_string()))?;
+        for prm in &p.params {
+            self.ensure(prm.object, &prm.value, prm.what).await.map_err(Outcome::Failed)?;
+        }
+        for &(at, cob) in &p.disabled {
+            let current = self.read(at).await.map_err(|e| Outcome::Failed(format!("reading {at}: {e}")))?;
+            let invalid = current.as_i128().unwrap_or(0) & 0x8000_0000 != 0;
+            if invalid {
+                self.report.unchanged += 1;
+            } else {
+                self.ensure(at, &Value::Unsigned(u64::from(cob)), "PDO switched off").await.map_err(Outcome::Failed)?;
+            }
+        }
+        for pdo in &p.pdos {
+            self.pdo(pdo).await.map_err(Outcome::Failed)?;
+        }
+        let mut expected: Vec<(ObjectIndex, Value)> = p.params.iter().map(|x| (x.object, x.value.clone())).collect();
+        for pdo in &p.pdos {
+            expected.extend(Self::pdo_final(pdo));
+        }
+        self.verify(&expected).await.map_err(Outcome::Failed)?;
+        if opts.store {
+            self.write(ObjectIndex::new(0x1010, 1), &Value::Unsigned(SAVE))
+                .await
+                .map_err(|e| Outcome::Failed(format!("storing (0x1010:01 = \"save\"): {e}")))?;
+            self.report.stored = true;
+        }
+        if let Some(dir) = &opts.dcf_out {
+            self.report.dcf = Some(self.dcf(dir, config.bus.bitrate).await.map_err(Outcome::Failed)?);
+        }
+        Ok(())
+    }
+}
+
+/// Commissions the drives of `nodes` (all configured drives when empty), concurrently.
+pub async fn commission(
+    h: &BusHandle,
+    config: &Config,
+    od: &Arc<ObjectDictionary>,
+    opts: &Options,
+    nodes: &[NodeId],
+) -> Result<Report, super::plan::PlanError> {
+    let mut plans = Vec::new();
+    for d in &config.drives {
+        if nodes.is_empty() || nodes.contains(&d.node_id) {
+            plans.push(plan(config, od, d)?);
+        }
+    }
+    if let Some(dir) = &opts.dcf_out {
+        let _ = std::fs::create_dir_all(dir);
+    }
+    let jobs = plans.into_iter().map(|p| {
+        let (h, od, config, opts) = (h.clone(), Arc::clone(od), config.clone(), opts.clone());
+        tokio::spawn(async move {
+            let report = DriveReport {
+                node: p.node,
+                name: p.name.clone(),
+                outcome: Outcome::Ok,
+                written: 0,
+                unchanged: 0,
+                verified: 0,
+                stored: false,
+                dcf: None,
+            };
+            let mut job = Job { h: &h, od: &od, node: p.node, report };
+            if let Err(outcome) = job.run(&p, &config, &opts).await {
+                tracing::error!(node = %p.node, drive = %p.name, "commissioning failed: {outcome:?}");
+                job.report.outcome = outcome;
+            }
+            job.report
+        })
+    });
+    let jobs: Vec<_> = jobs.collect();
+    let mut drives = Vec::new();
+    for j in jobs {
+        drives.push(j.await.expect("commissioning task"));
+    }
+    Ok(Report { drives })
+}

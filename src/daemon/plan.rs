@@ -1,0 +1,207 @@
+//! What commissioning writes to one drive, computed from the configuration and checked
+//! against the object dictionary before anything is sent: motor data, sensor, converted
+//! gains, limits, profile, heartbeat, mode, and the PDO mapping the daemon needs.
+
+use canopen_rs::TransmissionType;
+
+use crate::canopen::pdo::{Direction, PdoConfig, PdoError, PdoMap};
+use crate::canopen::{NodeId, ObjectIndex};
+use crate::config::{Config, Drive};
+use crate::gains::{GainError, OutOfRange, gain_table, table::checked_values};
+use crate::od::{LimitError, ObjectDictionary, Value};
+
+/// One value to write, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Param {
+    pub object: ObjectIndex,
+    pub value: Value,
+    pub what: &'static str,
+}
+
+/// Everything commissioning does to one drive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DrivePlan {
+    pub node: NodeId,
+    pub name: String,
+    pub params: Vec<Param>,
+    /// Feedback TPDO1 (statusword, position actual, LVDT input) and setpoint RPDO1
+    /// (controlword, target position), both synchronous.
+    pub pdos: Vec<PdoConfig>,
+    /// The other PDOs, switched off (their COB-ID marked invalid).
+    pub disabled: Vec<(ObjectIndex, u32)>,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("{0}")]
+    Gains(#[from] GainError),
+    #[error("{0}")]
+    OutOfRange(OutOfRange),
+    #[error("drive {drive}: {error}")]
+    Limit { drive: String, error: LimitError },
+    #[error("drive {drive}: {object} is not in the object dictionary, but commissioning must write it ({what})")]
+    Missing { drive: String, object: ObjectIndex, what: &'static str },
+    #[error("drive {drive}: PDO mapping: {error}")]
+    Pdo { drive: String, error: PdoError },
+}
+
+pub const STATUSWORD: ObjectIndex = ObjectIndex::new(0x6041, 0);
+pub const POSITION_ACTUAL: ObjectIndex = ObjectIndex::new(0x6064, 0);
+pub const LVDT_INPUT: ObjectIndex = ObjectIndex::new(0x207C, 1);
+pub const CONTROLWORD: ObjectIndex = ObjectIndex::new(0x6040, 0);
+pub const TARGET_POSITION: ObjectIndex = ObjectIndex::new(0x607A, 0);
+
+/// EC motor, block commutated (Hall sensors, two-phase conduction as in the paper).
+const MOTOR_TYPE_EC_BLOCK: u64 = 11;
+/// Incremental encoder with index.
+const SENSOR_ENCODER_WITH_INDEX: u64 = 1;
+
+/// The feedback TPDO's mapping.
+pub fn feedback_map(od: &ObjectDictionary) -> Result<PdoMap, PdoError> {
+    PdoMap::from_od(od, &[STATUSWORD, POSITION_ACTUAL, LVDT_INPUT])
+}
+
+/// The setpoint RPDO's mapping.
+pub fn setpoint_map(od: &ObjectDictionary) -> Result<PdoMap, PdoError> {
+    PdoMap::from_od(od, &[CONTROLWORD, TARGET_POSITION])
+}
+
+pub fn plan(config: &Config, od: &ObjectDictionary, drive: &Drive) -> Result<DrivePlan, PlanError> {
+    let rows = gain_table(&config.gains.resolve(&config.motor), &config.factors, od)?;
+    let gains = checked_values(&rows).map_err(PlanError::OutOfRange)?;
+    let m = &config.motor;
+    let p = &config.profile;
+    let cpm = config.mechanism.counts_per_mm();
+    let u = |v: u64| Value::Unsigned(v);
+    let at = ObjectIndex::new;
+    let mut params = vec![
+        Param { object: at(0x6402, 0), value: u(MOTOR_TYPE_EC_BLOCK), what: "motor type" },
+        Param { object: at(0x6410, 1), value: u(m.continuous_current_ma.into()), what: "continuous current limit, mA" },
+        Param { object: at(0x6410, 2), value: u(m.max_current_ma.into()), what: "output current limit, mA" },
+        Param { object: at(0x6410, 3), value: u(m.pole_pairs.into()), what: "pole pairs" },
+        Param { object: at(0x6410, 4), value: u(m.max_speed_rpm.into()), what: "max speed, rpm" },
+        Param {
+            object: at(0x6410, 5),
+            value: u((m.thermal_time_constant_s * 10.0).round() as u64),
+            what: "thermal time constant, 0.1 s",
+        },
+        Param {
+            object: at(0x2210, 1),
+            value: u(u64::from(config.mechanism.encoder_counts_per_rev / 4)),
+            what: "encoder pulses per revolution",
+        },
+        Param { object: at(0x2210, 2), value: u(SENSOR_ENCODER_WITH_INDEX), what: "position sensor type" },
+    ];
+    let gain_names = [
+        "current P gain",
+        "current I gain",
+        "speed P gain",
+        "speed I gain",
+        "position P gain",
+        "position I gain",
+        "position D gain",
+    ];
+    for ((object, value), what) in gains.into_iter().zip(gain_names) {
+        params.push(Param { object, value, what });
+    }
+    params.extend([
+        Param { object: at(0x60FB, 4), value: u(0), what: "velocity feed-forward (none in the paper's cascade)" },
+        Param { object: at(0x60FB, 5), value: u(0), what: "acceleration feed-forward (none in the paper's cascade)" },
+        Param {
+            object: at(0x607D, 1),
+            value: Value::Signed((drive.travel_min_mm * cpm).round() as i64),
+            what: "software position limit, min",
+        },
+        Param {
+            object: at(0x607D, 2),
+            value: Value::Signed((drive.travel_max_mm * cpm).round() as i64),
+            what: "software position limit, max",
+        },
+        Param {
+            object: at(0x6065, 0),
+            value: u(p.max_following_error_counts.into()),
+            what: "max following error, counts",
+        },
+        Param { object: at(0x6081, 0), value: u(p.velocity_rpm.into()), what: "profile velocity, rpm" },
+        Param { object: at(0x6083, 0), value: u(p.acceleration_rpm_s.into()), what: "profile acceleration, rpm/s" },
+        Param { object: at(0x6084, 0), value: u(p.deceleration_rpm_s.into()), what: "profile deceleration, rpm/s" },
+        Param {
+            object: at(0x6085, 0),
+            value: u(p.quick_stop_deceleration_rpm_s.into()),
+            what: "quick stop deceleration, rpm/s",
+        },
+        Param { object: at(0x6086, 0), value: Value::Signed(0), what: "motion profile: trapezoidal" },
+        Param { object: at(0x6060, 0), value: Value::Signed(1), what: "mode: profile position" },
+        Param {
+            object: at(0x1017, 0),
+            value: u(config.network.heartbeat_period.as_millis() as u64),
+            what: "producer heartbeat, ms",
+        },
+    ]);
+    for prm in &params {
+        let entry = od.entry(prm.object).ok_or_else(|| PlanError::Missing {
+            drive: drive.name.clone(),
+            object: prm.object,
+            what: prm.what,
+        })?;
+        entry.check(&prm.value).map_err(|error| PlanError::Limit { drive: drive.name.clone(), error })?;
+    }
+    let pdo_err = |error| PlanError::Pdo { drive: drive.name.clone(), error };
+    let node = drive.node_id;
+    let pdos = vec![
+        PdoConfig {
+            direction: Direction::Tpdo,
+            number: 1,
+            cob_id: PdoConfig::default_cob_id(Direction::Tpdo, 1, node),
+            transmission: TransmissionType::SynchronousCyclic(1),
+            inhibit_100us: None,
+            map: feedback_map(od).map_err(pdo_err)?,
+        },
+        PdoConfig {
+            direction: Direction::Rpdo,
+            number: 1,
+            cob_id: PdoConfig::default_cob_id(Direction::Rpdo, 1, node),
+            transmission: TransmissionType::SynchronousCyclic(1),
+            inhibit_100us: None,
+            map: setpoint_map(od).map_err(pdo_err)?,
+        },
+    ];
+    let mut disabled = Vec::new();
+    for n in 2..=4u8 {
+        for dir in [Direction::Tpdo, Direction::Rpdo] {
+            let base = if dir == Direction::Tpdo { 0x1800 } else { 0x1400 };
+            let cob = PdoConfig::default_cob_id(dir, n, node).raw();
+            disabled.push((ObjectIndex::new(base + u16::from(n) - 1, 1), 0x8000_0000 | u32::from(cob)));
+        }
+    }
+    Ok(DrivePlan { node, name: drive.name.clone(), params, pdos, disabled })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wing_plan_has_the_converted_gains_and_fits_the_eds() {
+        let c = crate::config::builtin();
+        let od = crate::od::epos2();
+        let p = plan(&c, &od, &c.drives[1]).unwrap();
+        let get = |i, s| p.params.iter().find(|x| x.object == ObjectIndex::new(i, s)).map(|x| x.value.clone());
+        assert_eq!(get(0x60F6, 1), Some(Value::Unsigned(359)));
+        assert_eq!(get(0x60F9, 1), Some(Value::Unsigned(1458)));
+        assert_eq!(get(0x607D, 2), Some(Value::Signed(12288)), "+3 mm at 4096 counts/mm");
+        assert_eq!(get(0x1017, 0), Some(Value::Unsigned(100)));
+        assert_eq!(p.pdos[0].cob_id.raw(), 0x182);
+        assert_eq!(p.pdos[1].cob_id.raw(), 0x202);
+        assert_eq!(p.disabled.len(), 6);
+    }
+
+    #[test]
+    fn paper_gains_cannot_be_planned() {
+        let c =
+            crate::config::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper-gains.toml")))
+                .unwrap();
+        let e = plan(&c, &crate::od::epos2(), &c.drives[0]).unwrap_err();
+        assert!(e.to_string().contains("65355"), "{e}");
+    }
+}

@@ -1,0 +1,84 @@
+//! Commissioning four simulated drives on the in-process bus: twice (the second run
+//! changes nothing), and with a wrong identity, an aborted write and dropped replies.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use morphd::bus::{self, BusHandle, BusPort, MemoryBus};
+use morphd::canopen::sdo::{AbortCode, SdoConfig};
+use morphd::canopen::{NodeId, ObjectIndex};
+use morphd::daemon::commission::{Options, Outcome, commission};
+use morphd::od::{DataType, Value};
+use morphd::sim::faults::Fault;
+use morphd::sim::runner::{self, SimHandle};
+
+fn n(x: u8) -> NodeId {
+    NodeId::new(x).unwrap()
+}
+
+fn rig(od_for: impl Fn(u8) -> morphd::od::ObjectDictionary) -> (BusHandle, Vec<SimHandle>) {
+    let bus = MemoryBus::new();
+    let config = morphd::config::builtin();
+    let sims =
+        (1..=4).map(|k| runner::spawn(BusPort::Memory(bus.port()), &config, Arc::new(od_for(k)), &[n(k)]).0).collect();
+    let sdo = SdoConfig { timeout: Duration::from_millis(100), upload_retries: 2, ..SdoConfig::default() };
+    (bus::spawn(BusPort::Memory(bus.port()), sdo).0, sims)
+}
+
+#[tokio::test(start_paused = true)]
+async fn four_drives_twice_and_the_second_run_changes_nothing() {
+    let (h, _sims) = rig(|_| morphd::od::epos2());
+    let config = morphd::config::builtin();
+    let od = Arc::new(morphd::od::epos2());
+    let dir = tempfile::tempdir().unwrap();
+    let opts = Options { store: true, dcf_out: Some(dir.path().to_path_buf()) };
+    let first = commission(&h, &config, &od, &opts, &[]).await.unwrap();
+    assert!(first.all_ok(), "{first}");
+    assert!(first.drives.iter().all(|d| d.written > 0 && d.stored && d.verified > 0));
+    let second = commission(&h, &config, &od, &opts, &[]).await.unwrap();
+    assert!(second.all_ok(), "{second}");
+    for d in &second.drives {
+        assert_eq!(d.written, 0, "{second}");
+    }
+    // The gains are on the drive, and the DCF says so.
+    assert_eq!(h.read(n(2), ObjectIndex::new(0x60F9, 1), DataType::Unsigned16).await.unwrap(), Value::Unsigned(1458));
+    let dcf = morphd::od::eds::load(&dir.path().join("node2-act2.dcf")).unwrap();
+    let pv = dcf.entry(ObjectIndex::new(0x60F6, 2)).unwrap().parameter_value.clone().unwrap();
+    assert_eq!(pv.value, Value::Unsigned(658));
+    assert_eq!(dcf.node_id, Some(2));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_wrong_identity_an_aborted_write_and_dropped_replies() {
+    let (h, sims) = rig(|k| {
+        let mut od = morphd::od::epos2();
+        if k == 2 {
+            let e = od.objects.get_mut(&0x1018).unwrap().entries.get_mut(&2).unwrap();
+            e.default.as_mut().unwrap().value = Value::Unsigned(0x1234_5678);
+        }
+        od
+    });
+    sims[2]
+        .inject(n(3), Fault::AbortNextWrite { object: ObjectIndex::new(0x60F9, 1), code: AbortCode::VALUE_TOO_HIGH });
+    sims[3].inject(n(4), Fault::DropSdoReplies(1));
+    let config = morphd::config::builtin();
+    let od = Arc::new(morphd::od::epos2());
+    let report = commission(&h, &config, &od, &Options::default(), &[]).await.unwrap();
+    assert!(!report.all_ok());
+    let d = |k: usize| &report.drives[k].outcome;
+    assert_eq!(d(0), &Outcome::Ok);
+    match d(1) {
+        Outcome::WrongIdentity(s) => assert!(s.contains("0x12345678") && s.contains("nothing was written"), "{s}"),
+        o => panic!("{o:?}"),
+    }
+    assert_eq!(report.drives[1].written, 0);
+    match d(2) {
+        Outcome::Failed(s) => assert!(s.contains("0x60F9:01") && s.contains("1458") && s.contains("0x06090031"), "{s}"),
+        o => panic!("{o:?}"),
+    }
+    assert_eq!(d(3), &Outcome::Ok, "one dropped reply is retried");
+    // A drive that never answers.
+    sims[0].inject(n(1), Fault::DropSdoReplies(100));
+    let report = commission(&h, &config, &od, &Options::default(), &[n(1)]).await.unwrap();
+    assert!(matches!(&report.drives[0].outcome, Outcome::Absent(s) if s.contains("does not answer")), "{report}");
+}
