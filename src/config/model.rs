@@ -131,6 +131,27 @@ pub struct Supervision {
     /// Pairs of indices into `Config::drives` whose setpoints may differ by at most
     /// `max_neighbour_difference_mm`.
     pub neighbours: Vec<(usize, usize)>,
+    /// Integral gain of the outer loop on the LVDT (1/s); 0 switches it off.
+    pub lvdt_trim_per_s: f64,
+    /// The trim never exceeds this (mm), and says so when it is at the limit.
+    pub lvdt_trim_max_mm: f64,
+    pub fault_reaction: FaultReaction,
+    /// How long a drive may take to reach operation enabled.
+    pub enable_timeout: Duration,
+    /// Required on every API request but GET /api/status when listening off loopback
+    /// (the environment variable MORPHD_API_TOKEN overrides it).
+    pub api_token: Option<String>,
+}
+
+/// What the supervisor does when a drive faults.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultReaction {
+    /// Quick stop on every drive at once (the default: the skin is one piece).
+    QuickStopAll,
+    /// Quick stop on the faulty drive only.
+    QuickStopFaulty,
+    /// Report only.
+    None,
 }
 
 /// LVDT calibration: `displacement_mm = (input_mv - offset_mv) / mv_per_mm`.

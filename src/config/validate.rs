@@ -347,6 +347,27 @@ impl Validator<'_> {
         } else {
             FlightCaseSource::File(self.path(&s.flight_cases, "supervision.flight_cases")?)
         };
+        let fault_reaction = match &s.fault_reaction {
+            None => FaultReaction::QuickStopAll,
+            Some(v) => match v.get_ref().as_str() {
+                "quick_stop_all" => FaultReaction::QuickStopAll,
+                "quick_stop_faulty" => FaultReaction::QuickStopFaulty,
+                "none" => FaultReaction::None,
+                other => {
+                    return Err(self.err(
+                        v,
+                        "supervision.fault_reaction",
+                        format!("{other:?} is not accepted: \"quick_stop_all\", \"quick_stop_faulty\" or \"none\""),
+                    ));
+                }
+            },
+        };
+        let api_token = match &s.api_token {
+            Some(t) if t.get_ref().len() < 16 => {
+                return Err(self.err(t, "supervision.api_token", "a token of at least 16 characters is required"));
+            }
+            t => t.as_ref().map(|t| t.get_ref().clone()),
+        };
         Ok(Supervision {
             flight_cases,
             max_neighbour_difference_mm: self.positive(
@@ -355,6 +376,20 @@ impl Validator<'_> {
                 "mm",
             )?,
             neighbours,
+            lvdt_trim_per_s: match &s.lvdt_trim_per_s {
+                Some(v) => self.non_negative(v, "supervision.lvdt_trim_per_s", "1/s")?,
+                None => 1.0,
+            },
+            lvdt_trim_max_mm: match &s.lvdt_trim_max_mm {
+                Some(v) => self.non_negative(v, "supervision.lvdt_trim_max_mm", "mm")?,
+                None => 0.3,
+            },
+            fault_reaction,
+            enable_timeout: match &s.enable_timeout_ms {
+                Some(v) => self.ms(v, "supervision.enable_timeout_ms", 60_000)?,
+                None => Duration::from_secs(2),
+            },
+            api_token,
         })
     }
 

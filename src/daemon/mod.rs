@@ -2,5 +2,10 @@
 //! flight cases and recording.
 
 pub mod commission;
+pub mod feedback;
 pub mod flight_cases;
 pub mod plan;
+pub mod recorder;
+pub mod setpoints;
+pub mod status;
+pub mod supervisor;

@@ -237,6 +237,15 @@ impl Drive {
         false
     }
 
+    /// Decelerates the demand to a stop at `decel`; returns whether it is stopped.
+    fn brake(&mut self, decel: f64) -> bool {
+        let v = self.demand_velocity;
+        let dv = (decel * CYCLE_S).min(v.abs());
+        self.demand_velocity = v - v.signum() * dv;
+        self.demand += self.demand_velocity * CYCLE_S;
+        self.demand_velocity == 0.0
+    }
+
     /// One application cycle (1 ms): motion profile, supervision, then the process
     /// values and statusword written back to the dictionary.
     pub fn cycle(&mut self, s: &mut Store) {
@@ -253,12 +262,10 @@ impl Drive {
                 self.moving = false;
             }
             State::QuickStopActive => {
-                let stop_at = self.demand + self.demand_velocity.abs() * self.demand_velocity / (2.0 * qs_decel);
-                let stopped = self.profile_step(stop_at, v_max.max(self.demand_velocity.abs()), qs_decel, qs_decel);
-                if stopped {
+                if self.brake(qs_decel) {
                     self.moving = false;
                     self.target = self.demand;
-                    // 0x605A: 0-2 end in switch on disabled; 5-6 stay in quick stop active.
+                    // 0x605A: 0-3 end in switch on disabled; 5-8 stay in quick stop active.
                     if s.signed(at(0x605A, 0)) <= 3 {
                         self.state = State::SwitchOnDisabled;
                     }

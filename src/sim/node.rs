@@ -331,16 +331,32 @@ impl SimNode {
             .collect()
     }
 
+    /// Applies a whole RPDO, then its controlword: a drive takes a PDO as one unit, so a
+    /// new set-point edge sees the target position of the same frame.
     fn apply_rpdo(&mut self, map: &[(ObjectIndex, usize)], data: &[u8]) {
         let mut at = 0;
+        let mut controlword = None;
         for &(o, size) in map {
             let Ok(e) = self.store.entry(o) else { return };
             let t = e.data_type;
             if let Ok(v) = Value::from_bytes(t, &data[at..at + size]) {
-                self.apply(o, v);
+                if o == drive::CONTROLWORD {
+                    controlword = v.as_i128();
+                }
+                self.store.set(o, v);
             }
             at += size;
         }
+        if let Some(word) = controlword {
+            self.on_controlword(word as u16);
+        }
+    }
+
+    fn on_controlword(&mut self, word: u16) {
+        let store = self.store.clone();
+        self.drive.on_controlword(word, &store);
+        self.drive.cycle(&mut self.store);
+        self.announce_faults();
     }
 
     /// Stores a checked value and runs its side effect.
@@ -348,10 +364,7 @@ impl SimNode {
         let word = v.as_i128().unwrap_or(0);
         self.store.set(o, v);
         if o == drive::CONTROLWORD {
-            let store = self.store.clone();
-            self.drive.on_controlword(word as u16, &store);
-            self.drive.cycle(&mut self.store);
-            self.announce_faults();
+            self.on_controlword(word as u16);
         }
     }
 

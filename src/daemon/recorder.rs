@@ -1,0 +1,99 @@
+//! `--record DIR`: every frame on the bus (received and sent) as a candump log, and the
+//! feedback and setpoints as CSV. Nothing is dropped: the channels are unbounded, the
+//! writer counts what it wrote, and `finish` flushes.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::UNIX_EPOCH;
+
+use tokio::sync::mpsc;
+
+use super::feedback::Feedback;
+use crate::bus::Tapped;
+use crate::bus::candump::{CandumpWriter, LogRecord};
+
+pub const CANDUMP_FILE: &str = "bus.log";
+pub const FEEDBACK_FILE: &str = "feedback.csv";
+pub const SETPOINT_FILE: &str = "setpoints.csv";
+pub const FEEDBACK_HEADER: &str = "t_s,node,statusword,position_counts,position_mm,lvdt_mv,lvdt_mm";
+pub const SETPOINT_HEADER: &str = "t_s,mode,dy1_mm,dy2_mm,dy3_mm,dy4_mm,target1_mm,target2_mm,target3_mm,target4_mm";
+
+/// What the recorder wrote, for the status and the shutdown message.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Counts {
+    pub frames_received: u64,
+    pub frames_written: u64,
+    pub feedback_rows: u64,
+    pub setpoint_rows: u64,
+}
+
+pub struct Recorder {
+    dir: PathBuf,
+    iface: String,
+    candump: CandumpWriter<File>,
+    feedback: BufWriter<File>,
+    setpoints: BufWriter<File>,
+    pub counts: Counts,
+}
+
+impl Recorder {
+    pub fn create(dir: &Path, iface: &str) -> std::io::Result<Recorder> {
+        std::fs::create_dir_all(dir)?;
+        let mut feedback = BufWriter::new(File::create(dir.join(FEEDBACK_FILE))?);
+        writeln!(feedback, "{FEEDBACK_HEADER}")?;
+        let mut setpoints = BufWriter::new(File::create(dir.join(SETPOINT_FILE))?);
+        writeln!(setpoints, "{SETPOINT_HEADER}")?;
+        Ok(Recorder {
+            dir: dir.to_path_buf(),
+            iface: iface.to_string(),
+            candump: CandumpWriter::new(File::create(dir.join(CANDUMP_FILE))?),
+            feedback,
+            setpoints,
+            counts: Counts::default(),
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn frame(&mut self, t: &Tapped) -> std::io::Result<()> {
+        self.counts.frames_received += 1;
+        let time = t.wall.duration_since(UNIX_EPOCH).unwrap_or_default();
+        self.candump.write(&LogRecord { time, iface: self.iface.clone(), frame: t.frame })?;
+        self.counts.frames_written = self.candump.written;
+        Ok(())
+    }
+
+    pub fn feedback(&mut self, t_s: f64, f: &Feedback) -> std::io::Result<()> {
+        writeln!(
+            self.feedback,
+            "{t_s:.4},{},{},{},{:.5},{},{:.5}",
+            f.node, f.statusword, f.position_counts, f.position_mm, f.lvdt_mv, f.lvdt_mm
+        )?;
+        self.counts.feedback_rows += 1;
+        Ok(())
+    }
+
+    pub fn setpoint(&mut self, t_s: f64, mode: &str, dy: &[f64; 4], target: &[f64; 4]) -> std::io::Result<()> {
+        writeln!(
+            self.setpoints,
+            "{t_s:.4},{mode},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+            dy[0], dy[1], dy[2], dy[3], target[0], target[1], target[2], target[3]
+        )?;
+        self.counts.setpoint_rows += 1;
+        Ok(())
+    }
+
+    /// Drains what is still queued and flushes every file.
+    pub fn finish(&mut self, tap: &mut mpsc::UnboundedReceiver<Tapped>) -> std::io::Result<Counts> {
+        while let Ok(t) = tap.try_recv() {
+            self.frame(&t)?;
+        }
+        self.candump.flush()?;
+        self.feedback.flush()?;
+        self.setpoints.flush()?;
+        Ok(self.counts)
+    }
+}

@@ -1,0 +1,72 @@
+//! What the operator sees: the mode, each drive's state and feedback, faults, the log.
+
+use serde::Serialize;
+
+use super::recorder::Counts;
+use crate::canopen::NodeId;
+use crate::canopen::nmt::NmtState;
+use crate::cia402::State;
+
+/// The operating modes of the paper's GUI.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    Manual,
+    FlightCase,
+    Homing,
+    Estop,
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Mode::Manual => "manual",
+            Mode::FlightCase => "flight_case",
+            Mode::Homing => "homing",
+            Mode::Estop => "estop",
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DriveStatus {
+    pub node: NodeId,
+    pub name: String,
+    pub nmt: Option<NmtState>,
+    pub state: Option<State>,
+    pub statusword: Option<u16>,
+    /// The operator's setpoint (dY_opt).
+    pub setpoint_mm: Option<f64>,
+    /// What was sent to the drive: setpoint plus the LVDT trim.
+    pub target_mm: Option<f64>,
+    pub position_mm: Option<f64>,
+    /// The real skin displacement, dY_real.
+    pub lvdt_mm: Option<f64>,
+    pub trim_mm: f64,
+    pub trim_at_limit: bool,
+    pub target_reached: bool,
+    pub fault: Option<String>,
+    pub feedback_samples: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Status {
+    pub mode: Mode,
+    pub flight_case: Option<u32>,
+    pub drives: Vec<DriveStatus>,
+    /// The latest events, newest last.
+    pub log: Vec<String>,
+    pub recording: Option<Counts>,
+}
+
+pub const LOG_LINES: usize = 50;
+
+impl Status {
+    pub fn log(&mut self, line: String) {
+        tracing::info!("{line}");
+        self.log.push(line);
+        if self.log.len() > LOG_LINES {
+            self.log.remove(0);
+        }
+    }
+}

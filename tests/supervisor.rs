@@ -1,0 +1,265 @@
+//! The daemon on the in-process bus with four simulated drives: flight cases to within
+//! 0.05 mm on the LVDTs, refusals, E-stop, every fault with its reaction, recording and
+//! replay.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use morphd::bus::{self, BusHandle, BusPort, MemoryBus};
+use morphd::canopen::NodeId;
+use morphd::canopen::sdo::SdoConfig;
+use morphd::cia402::State;
+use morphd::config::Config;
+use morphd::daemon::status::{Mode, Status};
+use morphd::daemon::supervisor::{self, Refusal, Request, StartOptions, SupervisorHandle};
+use morphd::sim::faults::Fault;
+use morphd::sim::runner::{self, SimHandle};
+
+fn n(x: u8) -> NodeId {
+    NodeId::new(x).unwrap()
+}
+
+struct Rig {
+    sup: SupervisorHandle,
+    sims: SimHandle,
+    #[allow(dead_code)]
+    h: BusHandle,
+}
+
+async fn rig_with(config: Config, record: Option<std::path::PathBuf>) -> Rig {
+    let bus = MemoryBus::new();
+    let od = Arc::new(morphd::od::epos2());
+    let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
+    let (sims, _t) = runner::spawn(BusPort::Memory(bus.port()), &config, Arc::clone(&od), &nodes);
+    let sdo = SdoConfig {
+        timeout: config.network.sdo_timeout,
+        upload_retries: config.network.sdo_retries,
+        ..SdoConfig::default()
+    };
+    let (h, _d) = bus::spawn(BusPort::Memory(bus.port()), sdo);
+    let sup =
+        supervisor::start(h.clone(), Arc::new(config), od, StartOptions { commission: true, record }).await.unwrap();
+    Rig { sup, sims, h }
+}
+
+async fn rig() -> Rig {
+    rig_with(morphd::config::builtin(), None).await
+}
+
+/// Waits (in simulated time) until `cond` holds, or panics with the last status.
+async fn wait_for(sup: &SupervisorHandle, secs: f64, cond: impl Fn(&Status) -> bool) -> Status {
+    let steps = (secs / 0.05) as usize;
+    for _ in 0..steps {
+        let s = sup.status();
+        if cond(&s) {
+            return s;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("condition not met in {secs} s: {}", brief(&sup.status()));
+}
+
+fn brief(s: &Status) -> String {
+    let mut out = format!("mode {:?}, case {:?}\n", s.mode, s.flight_case);
+    for d in &s.drives {
+        out += &format!(
+            "  {} {:?} sw {:?} nmt {:?} set {:?} target {:?} pos {:?} lvdt {:?} trim {:.4} reached {} fault {:?} samples {}\n",
+            d.node,
+            d.state,
+            d.statusword,
+            d.nmt,
+            d.setpoint_mm,
+            d.target_mm,
+            d.position_mm,
+            d.lvdt_mm,
+            d.trim_mm,
+            d.target_reached,
+            d.fault,
+            d.feedback_samples
+        );
+    }
+    for l in s.log.iter().rev().take(8) {
+        out += &format!("  log: {l}\n");
+    }
+    out
+}
+
+fn all_enabled(s: &Status) -> bool {
+    s.drives.iter().all(|d| d.state == Some(State::OperationEnabled))
+}
+
+fn lvdt_within(s: &Status, dy: &[f64; 4], tol: f64) -> bool {
+    s.drives.iter().zip(dy).all(|(d, want)| d.lvdt_mm.is_some_and(|l| (l - want).abs() <= tol))
+}
+
+#[tokio::test(start_paused = true)]
+async fn flight_case_19_reaches_the_lvdt_setpoints() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Mode(Mode::FlightCase)).await.unwrap();
+    r.sup.request(Request::FlightCase(19)).await.unwrap();
+    let dy = r.sup.table.get(19).unwrap().dy_mm;
+    let s = wait_for(&r.sup, 30.0, |s| lvdt_within(s, &dy, 0.05)).await;
+    assert_eq!(s.flight_case, Some(19));
+    // And it stays there: 5 s later still within 0.05 mm.
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let s = r.sup.status();
+    assert!(lvdt_within(&s, &dy, 0.05), "{}", brief(&s));
+    assert!(s.drives.iter().all(|d| d.fault.is_none()));
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_lvdt_trim_removes_the_skin_deflection() {
+    // 2.5 mm on all four: the compliance leaves 2.5 * 30/1030 = 0.073 mm without the trim.
+    let dy = [2.5; 4];
+    let mut plain = morphd::config::builtin();
+    plain.supervision.lvdt_trim_per_s = 0.0;
+    let r = rig_with(plain, None).await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint(dy)).await.unwrap();
+    let s = wait_for(&r.sup, 40.0, |s| lvdt_within(s, &dy, 0.09) && s.drives.iter().all(|d| d.target_reached)).await;
+    tokio::time::sleep(Duration::from_secs(10)).await;
+    let s2 = r.sup.status();
+    assert!(!lvdt_within(&s2, &dy, 0.05), "without the trim the skin stays short: {s:#?}");
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint(dy)).await.unwrap();
+    let s = wait_for(&r.sup, 60.0, |s| lvdt_within(s, &dy, 0.01)).await;
+    assert!(s.drives.iter().all(|d| d.trim_mm > 0.05 && !d.trim_at_limit), "{}", brief(&s));
+}
+
+#[tokio::test(start_paused = true)]
+async fn refusals_say_why() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    let e = r.sup.request(Request::Setpoint([3.5, 0.0, 0.0, 0.0])).await.unwrap_err();
+    assert!(matches!(&e, Refusal::BadRequest(m) if m.contains("outside its travel")), "{e}");
+    let e = r.sup.request(Request::Setpoint([2.5, -2.5, 0.0, 0.0])).await.unwrap_err();
+    assert!(matches!(&e, Refusal::BadRequest(m) if m.contains("neighbours may differ")), "{e}");
+    let e = r.sup.request(Request::FlightCase(19)).await.unwrap_err();
+    assert!(matches!(e, Refusal::Conflict(_)), "{e}");
+    r.sup.request(Request::Mode(Mode::FlightCase)).await.unwrap();
+    let e = r.sup.request(Request::FlightCase(999)).await.unwrap_err();
+    assert!(matches!(e, Refusal::NotFound(_)), "{e}");
+    let e = r.sup.request(Request::Setpoint([0.1; 4])).await.unwrap_err();
+    assert!(matches!(e, Refusal::Conflict(_)), "{e}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn estop_stops_every_drive_and_needs_a_reset() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint([1.0; 4])).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    r.sup.request(Request::Estop).await.unwrap();
+    let s = wait_for(&r.sup, 1.0, |s| s.drives.iter().all(|d| d.state.is_some_and(|st| !st.power_on()))).await;
+    assert_eq!(s.mode, Mode::Estop);
+    let moving = r.sims.snapshot(n(1)).await.unwrap().position_mm;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert!((r.sims.snapshot(n(1)).await.unwrap().position_mm - moving).abs() < 1e-6, "stopped");
+    assert!(matches!(r.sup.request(Request::Setpoint([0.0; 4])).await, Err(Refusal::Conflict(_))));
+    assert!(matches!(r.sup.request(Request::Mode(Mode::Manual)).await, Err(Refusal::Conflict(_))));
+    r.sup.request(Request::Reset).await.unwrap();
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint([0.0; 4])).await.unwrap();
+}
+
+#[tokio::test(start_paused = true)]
+async fn heartbeat_loss_quick_stops_all_within_one_period() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, |s| {
+        all_enabled(s) && s.drives.iter().all(|d| d.nmt == Some(morphd::canopen::nmt::NmtState::Operational))
+    })
+    .await;
+    r.sims.inject(n(2), Fault::StopHeartbeat);
+    let t0 = tokio::time::Instant::now();
+    let s = wait_for(&r.sup, 2.0, |s| s.mode == Mode::Estop).await;
+    let config = morphd::config::builtin();
+    let budget = config.network.heartbeat_period * (config.network.heartbeat_loss_factor + 1);
+    assert!(t0.elapsed() <= budget, "detected and reacted in {:?}", t0.elapsed());
+    assert!(s.drives[1].fault.as_deref().unwrap().contains("heartbeat lost"), "{}", brief(&s));
+    // The reaction reached every drive within one more heartbeat period.
+    tokio::time::sleep(config.network.heartbeat_period).await;
+    for k in 1..=4 {
+        let st = r.sims.snapshot(n(k)).await.unwrap().state;
+        assert!(!st.power_on(), "node {k} still {st}");
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn emcy_and_cia402_fault_are_decoded_and_stop_all() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sims.inject(n(3), Fault::Emcy { code: 0x4210, manufacturer: [0; 5] });
+    let s = wait_for(&r.sup, 1.0, |s| s.mode == Mode::Estop).await;
+    assert!(s.drives[2].fault.as_deref().unwrap().contains("over-temperature"), "{}", brief(&s));
+    r.sup.request(Request::Reset).await.unwrap();
+    wait_for(&r.sup, 2.0, |s| all_enabled(s) && s.mode == Mode::Manual).await;
+    // A jammed actuator: following error, seen as EMCY 0x8611 and a CiA 402 fault.
+    r.sims.inject(n(4), Fault::Jam(true));
+    r.sup.request(Request::Setpoint([0.0, 0.0, 0.0, 2.0])).await.unwrap();
+    let s = wait_for(&r.sup, 10.0, |s| s.mode == Mode::Estop).await;
+    let fault = s.drives[3].fault.clone().unwrap();
+    assert!(fault.contains("following error") || fault.contains("CiA 402 fault"), "{fault}");
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert!(r.sup.status().log.iter().any(|l| l.contains("0x8611 (following error)")), "{:#?}", r.sup.status().log);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_rebooted_drive_is_commissioned_again_before_it_moves() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sims.inject(n(1), Fault::Reboot);
+    let s = wait_for(&r.sup, 1.0, |s| s.mode == Mode::Estop).await;
+    assert!(s.drives[0].fault.as_deref().unwrap().contains("rebooted"), "{}", brief(&s));
+    // After the reboot node 1 holds its defaults again (nothing was stored).
+    let gain =
+        r.h.read(n(1), morphd::canopen::ObjectIndex::new(0x60F9, 1), morphd::od::DataType::Unsigned16).await.unwrap();
+    assert_eq!(gain.as_i128(), Some(1000));
+    r.sup.request(Request::Reset).await.unwrap();
+    let gain =
+        r.h.read(n(1), morphd::canopen::ObjectIndex::new(0x60F9, 1), morphd::od::DataType::Unsigned16).await.unwrap();
+    assert_eq!(gain.as_i128(), Some(1458), "commissioned again");
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    assert!(r.sup.status().log.iter().any(|l| l.contains("re-commissioned")));
+}
+
+#[tokio::test(start_paused = true)]
+async fn recording_counts_every_frame_and_a_replay_gives_the_same_feedback() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = rig_with(morphd::config::builtin(), Some(dir.path().to_path_buf())).await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint([0.5, 0.4, 0.5, 0.4])).await.unwrap();
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let counts = r.sup.shutdown().await.expect("recording counts");
+    assert!(counts.frames_received > 1000, "{counts:?}");
+    assert_eq!(counts.frames_written, counts.frames_received);
+    let log = std::fs::read_to_string(dir.path().join("bus.log")).unwrap();
+    let records = morphd::bus::candump::read_all(log.as_bytes(), "bus.log").unwrap();
+    assert_eq!(records.len() as u64, counts.frames_written);
+    // Replay: the recorded frames through the daemon's decoder give the recorded feedback.
+    let config = morphd::config::builtin();
+    let decoder = morphd::daemon::feedback::FeedbackDecoder::new(
+        &config,
+        morphd::daemon::plan::feedback_map(&morphd::od::epos2()).unwrap(),
+    );
+    let replayed: Vec<String> = records
+        .iter()
+        .filter_map(|r| decoder.decode(&r.frame))
+        .map(|f| {
+            let f = f.unwrap();
+            format!(
+                "{},{},{},{:.5},{},{:.5}",
+                f.node, f.statusword, f.position_counts, f.position_mm, f.lvdt_mv, f.lvdt_mm
+            )
+        })
+        .collect();
+    let csv = std::fs::read_to_string(dir.path().join("feedback.csv")).unwrap();
+    let live: Vec<String> = csv.lines().skip(1).map(|l| l.split_once(',').unwrap().1.to_string()).collect();
+    assert_eq!(live.len() as u64, counts.feedback_rows);
+    assert!(!live.is_empty());
+    assert_eq!(replayed.len(), live.len(), "replayed and live feedback differ in length");
+    if let Some(k) = replayed.iter().zip(&live).position(|(a, b)| a != b) {
+        panic!("first difference at row {k}: replayed {} live {}", replayed[k], live[k]);
+    }
+}
