@@ -4,6 +4,7 @@
 // Errors carry the file, line, key and offending value for the user; they are on cold paths.
 #![allow(clippy::result_large_err)]
 
+pub mod api;
 pub mod bus;
 pub mod canopen;
 pub mod cia402;

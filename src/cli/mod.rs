@@ -4,9 +4,11 @@
 pub mod bench;
 pub mod bus_arg;
 pub mod commission;
+pub mod demo;
 pub mod gains;
 pub mod monitor;
 pub mod nmt;
+pub mod run;
 pub mod sdo;
 pub mod sim;
 pub mod simulate;
@@ -31,6 +33,10 @@ pub struct Cli {
 pub enum Command {
     /// Convert the controller gains to EPOS units and check them against the drive's object dictionary.
     Gains(gains::GainsArgs),
+    /// The whole job with no hardware: simulated drives, supervision, API, flight case 19.
+    Demo(demo::DemoArgs),
+    /// Supervise the drives: enable, SYNC, feedback, modes, setpoints, faults, API.
+    Run(run::RunArgs),
     /// Commission the drives: identity, parameters, gains, PDOs; verify; store; DCF.
     Commission(commission::CommissionArgs),
     /// Read or write one object of one drive over SDO.
@@ -58,6 +64,8 @@ pub struct ConfigArg {
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Gains(args) => gains::run(&args),
+        Command::Demo(args) => demo::run(&args),
+        Command::Run(args) => run::run(&args),
         Command::Commission(args) => commission::run(&args),
         Command::Sdo(args) => sdo::run(&args),
         Command::Nmt(args) => nmt::run(&args),

@@ -1,0 +1,71 @@
+//! `morphd demo`: the whole job with no hardware. Four simulated drives on the
+//! in-process bus, commissioning, supervision with the API, and flight case 19.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Duration;
+
+use super::ConfigArg;
+use super::bus_arg::{BusArg, load_od, runtime};
+use super::commission::sdo_config;
+use super::run::{interrupted, serve, summary};
+use crate::daemon::status::Mode;
+use crate::daemon::supervisor::{self, Request, StartOptions};
+
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    #[command(flatten)]
+    pub config: ConfigArg,
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// Stop by itself after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// The flight case to push once the drives are up.
+    #[arg(long, default_value_t = 19)]
+    pub case: u32,
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+}
+
+pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
+    let config = Arc::new(crate::config::load_or_builtin(args.config.config.as_deref())?);
+    let od = load_od(&config)?;
+    let token = crate::api::token(&config);
+    crate::api::check_listen(&args.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
+    if let Some(s) = args.seconds {
+        if !(s > 0.0 && s <= 86_400.0) {
+            anyhow::bail!("--seconds {s} is not accepted: 0 < seconds <= 86400");
+        }
+    }
+    runtime()?.block_on(async {
+        let bus = BusArg { bus: Some(super::bus_arg::MEMORY_BUS.into()) };
+        let opened = bus.open(&config, &od)?;
+        println!("morphd demo: {} simulated EPOS2 drives on an in-process bus (no CAN hardware needed)", config.drives.len());
+        let (h, _driver) = crate::bus::spawn(opened.port, sdo_config(&config));
+        let sup = supervisor::start(h, Arc::clone(&config), od, StartOptions { commission: true, record: args.record.clone() }).await?;
+        println!("commissioned and enabled; pushing flight case {}", args.case);
+        sup.request(Request::Mode(Mode::FlightCase)).await?;
+        sup.request(Request::FlightCase(args.case)).await?;
+        let a = args.listen;
+        println!("try:\n  curl http://{a}/api/status\n  curl http://{a}/api/flight-cases\n  curl -X POST http://{a}/api/flight-case -d '{{\"id\": 20}}' -H 'content-type: application/json'\n  curl -X POST http://{a}/api/mode -d '{{\"mode\": \"manual\"}}' -H 'content-type: application/json'\n  curl -X POST http://{a}/api/setpoint -d '{{\"dy_mm\": [1.0, 0.8, 1.0, 0.8]}}' -H 'content-type: application/json'\n  curl -X POST http://{a}/api/estop ; curl -X POST http://{a}/api/reset");
+        let seconds = args.seconds;
+        let status = sup.clone();
+        let stop = async move {
+            match seconds {
+                Some(s) => {
+                    tokio::select! {
+                        _ = tokio::time::sleep(Duration::from_secs_f64(s)) => {}
+                        _ = interrupted() => {}
+                    }
+                }
+                None => interrupted().await,
+            }
+            print!("{}", summary(&status.status()));
+        };
+        serve(sup, args.listen, token, stop).await?;
+        Ok(ExitCode::SUCCESS)
+    })
+}

@@ -1,0 +1,104 @@
+//! `morphd run`: supervision with the control API; also the serving part of `demo`.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use anyhow::Context;
+
+use super::ConfigArg;
+use super::bus_arg::{BusArg, load_od, runtime};
+use super::commission::sdo_config;
+use crate::api::{self, ApiState};
+use crate::daemon::status::Status;
+use crate::daemon::supervisor::{self, StartOptions, SupervisorHandle};
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub config: ConfigArg,
+    #[command(flatten)]
+    pub bus: BusArg,
+    /// Address of the control API (loopback unless a token is configured).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// Record all bus traffic (candump log) and feedback/setpoints (CSV) into this folder.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+    /// Do not commission first (the drives were commissioned and stored before).
+    #[arg(long)]
+    pub no_commission: bool,
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn interrupted() {
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = super::sim::terminate() => {}
+    }
+}
+
+/// Serves the API until `stop` resolves, then shuts the supervisor down.
+pub async fn serve(
+    sup: SupervisorHandle,
+    listen: SocketAddr,
+    token: Option<String>,
+    stop: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    api::check_listen(&listen, &token).map_err(|e| anyhow::anyhow!(e))?;
+    let listener = tokio::net::TcpListener::bind(listen).await.with_context(|| format!("listening on {listen}"))?;
+    let addr = listener.local_addr()?;
+    println!("control API on http://{addr}/api/status");
+    let app = api::router(ApiState { sup: sup.clone(), token });
+    axum::serve(listener, app).with_graceful_shutdown(stop).await.context("serving the API")?;
+    if let Some(c) = sup.shutdown().await {
+        println!(
+            "recording closed: {} of {} frames written, {} feedback rows, {} setpoint rows",
+            c.frames_written, c.frames_received, c.feedback_rows, c.setpoint_rows
+        );
+    }
+    println!("stopped: drives quick-stopped and disabled");
+    Ok(())
+}
+
+/// A short table of the drives for the terminal.
+pub fn summary(s: &Status) -> String {
+    let mut out =
+        format!("mode {}{}\n", s.mode, s.flight_case.map(|c| format!(", flight case {c}")).unwrap_or_default());
+    out += &format!(
+        "{:<5} {:<6} {:<20} {:>10} {:>10} {:>10} {:>9}  fault\n",
+        "node", "name", "state", "setpoint", "position", "LVDT", "trim"
+    );
+    let mm = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_else(|| "-".into());
+    for d in &s.drives {
+        out += &format!(
+            "{:<5} {:<6} {:<20} {:>10} {:>10} {:>10} {:>9.3}  {}\n",
+            d.node.to_string(),
+            d.name,
+            d.state.map(|x| x.to_string()).unwrap_or_else(|| "-".into()),
+            mm(d.setpoint_mm),
+            mm(d.position_mm),
+            mm(d.lvdt_mm),
+            d.trim_mm,
+            d.fault.clone().unwrap_or_default()
+        );
+    }
+    out
+}
+
+pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
+    let config = Arc::new(crate::config::load_or_builtin(args.config.config.as_deref())?);
+    let od = load_od(&config)?;
+    let token = api::token(&config);
+    api::check_listen(&args.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
+    runtime()?.block_on(async {
+        let opened = args.bus.open(&config, &od)?;
+        let (h, _driver) = crate::bus::spawn(opened.port, sdo_config(&config));
+        let opts = StartOptions { commission: !args.no_commission, record: args.record.clone() };
+        let sup = supervisor::start(h, Arc::clone(&config), od, opts).await?;
+        print!("{}", summary(&sup.status()));
+        serve(sup, args.listen, token, interrupted()).await?;
+        Ok(ExitCode::SUCCESS)
+    })
+}
