@@ -35,10 +35,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
     let od = load_od(&config)?;
     let token = crate::api::token(&config);
     crate::api::check_listen(&args.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
-    if let Some(s) = args.seconds {
-        if !(s > 0.0 && s <= 86_400.0) {
-            anyhow::bail!("--seconds {s} is not accepted: 0 < seconds <= 86400");
-        }
+    if let Some(s) = args.seconds
+        && !(s > 0.0 && s <= 86_400.0)
+    {
+        anyhow::bail!("--seconds {s} is not accepted: 0 < seconds <= 86400");
     }
     runtime()?.block_on(async {
         let bus = BusArg { bus: Some(super::bus_arg::MEMORY_BUS.into()) };

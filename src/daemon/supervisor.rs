@@ -690,10 +690,10 @@ impl Supervisor {
                     None => requests_open = false,
                 },
                 t = async { tap.as_mut().expect("guarded").recv().await }, if tap.is_some() => {
-                    if let (Some(t), Some(r)) = (t, self.recorder.as_mut()) {
-                        if let Err(e) = r.frame(&t) {
-                            tracing::error!("recording to {}: {e}", r.dir().display());
-                        }
+                    if let (Some(t), Some(r)) = (t, self.recorder.as_mut())
+                        && let Err(e) = r.frame(&t)
+                    {
+                        tracing::error!("recording to {}: {e}", r.dir().display());
                     }
                 }
                 // Every handle gone (None) is a shutdown too.

@@ -262,13 +262,14 @@ impl Drive {
                 self.moving = false;
             }
             State::QuickStopActive => {
-                if self.brake(qs_decel) {
-                    self.moving = false;
-                    self.target = self.demand;
-                    // 0x605A: 0-3 end in switch on disabled; 5-8 stay in quick stop active.
-                    if s.signed(at(0x605A, 0)) <= 3 {
-                        self.state = State::SwitchOnDisabled;
-                    }
+                if !self.brake(qs_decel) {
+                    return self.publish(s, mode);
+                }
+                self.moving = false;
+                self.target = self.demand;
+                // 0x605A: 0-3 end in switch on disabled; 5-8 stay in quick stop active.
+                if s.signed(at(0x605A, 0)) <= 3 {
+                    self.state = State::SwitchOnDisabled;
                 }
             }
             State::OperationEnabled => match mode {
@@ -291,6 +292,11 @@ impl Drive {
             },
             _ => {}
         }
+        self.publish(s, mode);
+    }
+
+    /// Supervision (following error, target reached) and the process values written back.
+    fn publish(&mut self, s: &mut Store, mode: i8) {
         let actual = self.actual_counts();
         let error = self.demand - actual;
         let tracking = self.state == State::OperationEnabled && matches!(mode, MODE_PROFILE_POSITION | MODE_POSITION);
