@@ -51,6 +51,8 @@ pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
     }
     runtime()?.block_on(async {
         let mut opened = args.bus.open(&config, &od)?;
+        // On stderr, so scripts can wait for it without mixing it into the decoded stream.
+        eprintln!("monitor: listening on {}", opened.name);
         let deadline = args.seconds.map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s));
         let mut seen = 0u64;
         loop {

@@ -1,0 +1,174 @@
+//! The SocketCAN lane: the same scenarios on a real kernel vcan interface, in separate
+//! processes, with can-utils and python-canopen as independent peers. Needs the `vcan`
+//! feature and vcan0/vcan1 up; `scripts/vcan-test.sh` provides both (natively, or in a
+//! VM). Run with `--test-threads=1`: the tests share the interfaces.
+#![cfg(feature = "vcan")]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn iface() -> String {
+    std::env::var("MORPHD_VCAN").unwrap_or_else(|_| "vcan0".into())
+}
+
+fn iface2() -> String {
+    std::env::var("MORPHD_VCAN2").unwrap_or_else(|_| "vcan1".into())
+}
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_morphd")
+}
+
+/// A child process that is killed when the test ends, pass or fail.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn morphd(args: &[&str]) -> Output {
+    Command::new(exe()).args(args).output().unwrap()
+}
+
+fn spawn(program: &str, args: &[&str], dir: &Path) -> Proc {
+    let child = Command::new(program).args(args).current_dir(dir).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn();
+    Proc(child.unwrap_or_else(|e| panic!("starting {program}: {e}")))
+}
+
+fn sim(nodes: &str, dir: &Path) -> Proc {
+    let p = spawn(exe(), &["sim", "--bus", &iface(), "--nodes", nodes], dir);
+    std::thread::sleep(Duration::from_millis(500));
+    p
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn signal(p: &Proc, sig: &str) {
+    let status = Command::new("kill").args([&format!("-{sig}"), &p.0.id().to_string()]).status().unwrap();
+    assert!(status.success());
+}
+
+/// A minimal HTTP/1.1 client for the control API (loopback only).
+fn http(addr: &str, method: &str, path: &str, body: Option<&str>) -> (u16, serde_json::Value) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let body = body.unwrap_or("");
+    write!(s, "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len()).unwrap();
+    let mut reply = String::new();
+    s.read_to_string(&mut reply).unwrap();
+    let code: u16 = reply.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let json = reply.split_once("\r\n\r\n").map(|(_, b)| b).unwrap_or("");
+    (code, serde_json::from_str(json).unwrap_or(serde_json::Value::Null))
+}
+
+fn wait_json(addr: &str, secs: u64, cond: impl Fn(&serde_json::Value) -> bool) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        let (_, s) = http(addr, "GET", "/api/status", None);
+        if cond(&s) {
+            return s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(secs), "not reached in {secs} s: {s}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn commission_and_sdo_against_a_sim_process_with_candump_capture() {
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = sim("1,2,3,4", dir.path());
+    let dump = spawn("candump", &["-l", &iface()], dir.path());
+    std::thread::sleep(Duration::from_millis(200));
+    let o = morphd(&["commission", "--bus", &iface(), "--json"]);
+    assert!(o.status.success(), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(report["drives"].as_array().unwrap().iter().all(|d| d["outcome"]["status"] == "ok"), "{report}");
+    let o = morphd(&["commission", "--bus", &iface(), "--json"]);
+    let again: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(again["drives"].as_array().unwrap().iter().all(|d| d["written"] == 0), "second run changes nothing: {again}");
+    let o = morphd(&["sdo", "--bus", &iface(), "--node", "2", "read", "0x60F9", "1"]);
+    assert!(text(&o.stdout).contains("= 1458"), "{}", text(&o.stdout));
+    let o = morphd(&["sdo", "--bus", &iface(), "--node", "2", "write", "0x60F9", "1", "u16", "65355"]);
+    assert!(text(&o.stderr).contains("above the high limit"), "{}", text(&o.stderr));
+    std::thread::sleep(Duration::from_millis(200));
+    signal(&dump, "INT");
+    std::thread::sleep(Duration::from_millis(300));
+    // candump -l wrote candump-<date>.log; the project's reader reads all of it.
+    let log = std::fs::read_dir(dir.path()).unwrap().filter_map(|e| e.ok()).map(|e| e.path()).find(|p| p.file_name().unwrap().to_string_lossy().starts_with("candump-")).expect("a candump log");
+    let records = morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), &log.display().to_string()).unwrap();
+    let sdo_requests = records.iter().filter(|r| (0x601..=0x604).contains(&r.frame.raw_id())).count();
+    let sdo_replies = records.iter().filter(|r| (0x581..=0x584).contains(&r.frame.raw_id())).count();
+    assert!(sdo_requests > 100 && sdo_replies >= sdo_requests - 4, "{sdo_requests} requests, {sdo_replies} replies");
+}
+
+#[test]
+fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let record = dir.path().join("rec");
+    let sim = sim("1,2,3,4", dir.path());
+    let mut run = spawn(exe(), &["run", "--bus", &iface(), "--listen", "127.0.0.1:0", "--record", record.to_str().unwrap()], dir.path());
+    let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
+    let addr = loop {
+        let line = lines.next().expect("run printed its API address").unwrap();
+        if let Some(rest) = line.strip_prefix("control API on http://") {
+            break rest.trim_end_matches("/api/status").to_string();
+        }
+    };
+    std::thread::spawn(move || for _ in lines {});
+    assert_eq!(http(&addr, "POST", "/api/mode", Some(r#"{"mode": "flight_case"}"#)).0, 200);
+    assert_eq!(http(&addr, "POST", "/api/flight-case", Some(r#"{"id": 19}"#)).0, 200);
+    let (_, table) = http(&addr, "GET", "/api/flight-cases", None);
+    let case = table["cases"].as_array().unwrap().iter().find(|c| c["id"] == 19).unwrap().clone();
+    let dy: Vec<f64> = case["dy_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    wait_json(&addr, 90, |s| {
+        s["drives"].as_array().is_some_and(|d| d.iter().zip(&dy).all(|(d, want)| d["lvdt_mm"].as_f64().is_some_and(|l| (l - want).abs() <= 0.05)))
+    });
+    // The sim process dies: the daemon sees the heartbeats stop and quick-stops.
+    drop(sim);
+    let s = wait_json(&addr, 10, |s| s["mode"] == "estop");
+    assert!(s["drives"].as_array().unwrap().iter().any(|d| d["fault"].as_str().is_some_and(|f| f.contains("heartbeat lost"))), "{s}");
+    signal(&run, "TERM");
+    let status = run.0.wait().unwrap();
+    assert!(status.success(), "SIGTERM ends the run cleanly");
+    // canplayer accepts the project's own log and replays it onto the second interface,
+    // where the daemon's decoder (morphd monitor) reads it back.
+    let log = record.join("bus.log");
+    let recorded = morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), "bus.log").unwrap();
+    let tpdos = recorded.iter().filter(|r| (0x181..=0x184).contains(&r.frame.raw_id())).count();
+    assert!(tpdos > 100);
+    let mut monitor = spawn(exe(), &["monitor", "--bus", &iface2(), "--seconds", "120", "--count", &recorded.len().to_string()], dir.path());
+    let mut ready = String::new();
+    BufReader::new(monitor.0.stderr.take().unwrap()).read_line(&mut ready).unwrap();
+    assert!(ready.contains("listening on"), "{ready}");
+    let map = format!("{}={}", iface2(), iface());
+    let play = Command::new("canplayer").args(["-I", log.to_str().unwrap(), &map]).output().unwrap();
+    assert!(play.status.success(), "canplayer refused our log: {}", text(&play.stderr));
+    let mut out = String::new();
+    monitor.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    let decoded = out.lines().filter(|l| l.contains(" TPDO1: ")).count();
+    assert_eq!(decoded, tpdos, "every recorded TPDO replayed and decoded");
+}
+
+#[test]
+fn python_canopen_talks_to_the_simulated_drive() {
+    let python = std::env::var("MORPHD_PYTHON").expect("MORPHD_PYTHON: a python with python-canopen (scripts/vcan-test.sh makes one)");
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = sim("5", dir.path());
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let o = Command::new(python)
+        .arg(root.join("tests/peer/canopen_peer.py"))
+        .args([&iface(), root.join("od/epos2.eds").to_str().unwrap(), "5"])
+        .output()
+        .unwrap();
+    println!("{}", text(&o.stdout));
+    assert!(o.status.success(), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    assert!(text(&o.stdout).contains("all checks passed"));
+}
