@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The one test command: lint, unit and in-process tests (later: the vcan lane).
-# Usage: scripts/test.sh            (from any folder)
+# The one test command: build, lint, unit and in-process tests, then the real-kernel
+# vcan lane (scripts/vcan-test.sh). Usage: scripts/test.sh   (from any folder)
+# MORPHD_SKIP_VCAN=1 skips the lane (it says so); CI always runs it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -9,16 +10,26 @@ cargo build --locked --all-targets
 
 echo "== clippy (warnings are errors)"
 if cargo clippy --version >/dev/null 2>&1; then
-    cargo clippy --locked --all-targets -- -D warnings
+    cargo clippy --locked --all-targets --features vcan -- -D warnings
 else
     echo "clippy is not installed here; skipping the lint step"
 fi
 
-echo "== unit and in-process tests"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 status=0
+echo "== unit and in-process tests"
 cargo test --locked --lib --bins --tests 2>&1 | tee "$log" || status=$?
+
+if [ "$status" = 0 ]; then
+    if [ "${MORPHD_SKIP_VCAN:-0}" = 1 ] && [ "${CI:-}" != true ]; then
+        echo "== vcan lane SKIPPED (MORPHD_SKIP_VCAN=1): the SocketCAN tests did not run"
+    else
+        echo "== vcan lane (SocketCAN tests on a real kernel)"
+        scripts/vcan-test.sh 2>&1 | tee -a "$log" || status=$?
+    fi
+fi
+
 passed=$(grep -Eo '^test result: .* ([0-9]+) passed' "$log" | grep -Eo '[0-9]+ passed' | awk '{s+=$1} END {print s+0}')
 failed=$(grep -Eo '[0-9]+ failed;' "$log" | awk '{s+=$1} END {print s+0}')
 echo

@@ -148,11 +148,18 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     let mut ready = String::new();
     BufReader::new(monitor.0.stderr.take().unwrap()).read_line(&mut ready).unwrap();
     assert!(ready.contains("listening on"), "{ready}");
+    // Read the monitor's output as it comes: a full pipe would stall it and the kernel
+    // would drop frames from its socket's receive queue.
+    let mut stdout = monitor.0.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut out = String::new();
+        stdout.read_to_string(&mut out).unwrap();
+        out
+    });
     let map = format!("{}={}", iface2(), iface());
     let play = Command::new("canplayer").args(["-I", log.to_str().unwrap(), &map]).output().unwrap();
     assert!(play.status.success(), "canplayer refused our log: {}", text(&play.stderr));
-    let mut out = String::new();
-    monitor.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    let out = reader.join().unwrap();
     let decoded = out.lines().filter(|l| l.contains(" TPDO1: ")).count();
     assert_eq!(decoded, tpdos, "every recorded TPDO replayed and decoded");
 }
