@@ -93,7 +93,10 @@ fn commission_and_sdo_against_a_sim_process_with_candump_capture() {
     assert!(report["drives"].as_array().unwrap().iter().all(|d| d["outcome"]["status"] == "ok"), "{report}");
     let o = morphd(&["commission", "--bus", &iface(), "--json"]);
     let again: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert!(again["drives"].as_array().unwrap().iter().all(|d| d["written"] == 0), "second run changes nothing: {again}");
+    assert!(
+        again["drives"].as_array().unwrap().iter().all(|d| d["written"] == 0),
+        "second run changes nothing: {again}"
+    );
     let o = morphd(&["sdo", "--bus", &iface(), "--node", "2", "read", "0x60F9", "1"]);
     assert!(text(&o.stdout).contains("= 1458"), "{}", text(&o.stdout));
     let o = morphd(&["sdo", "--bus", &iface(), "--node", "2", "write", "0x60F9", "1", "u16", "65355"]);
@@ -102,8 +105,15 @@ fn commission_and_sdo_against_a_sim_process_with_candump_capture() {
     signal(&dump, "INT");
     std::thread::sleep(Duration::from_millis(300));
     // candump -l wrote candump-<date>.log; the project's reader reads all of it.
-    let log = std::fs::read_dir(dir.path()).unwrap().filter_map(|e| e.ok()).map(|e| e.path()).find(|p| p.file_name().unwrap().to_string_lossy().starts_with("candump-")).expect("a candump log");
-    let records = morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), &log.display().to_string()).unwrap();
+    let log = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("candump-"))
+        .expect("a candump log");
+    let records =
+        morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), &log.display().to_string())
+            .unwrap();
     let sdo_requests = records.iter().filter(|r| (0x601..=0x604).contains(&r.frame.raw_id())).count();
     let sdo_replies = records.iter().filter(|r| (0x581..=0x584).contains(&r.frame.raw_id())).count();
     assert!(sdo_requests > 100 && sdo_replies >= sdo_requests - 4, "{sdo_requests} requests, {sdo_replies} replies");
@@ -114,7 +124,11 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     let dir = tempfile::tempdir().unwrap();
     let record = dir.path().join("rec");
     let sim = sim("1,2,3,4", dir.path());
-    let mut run = spawn(exe(), &["run", "--bus", &iface(), "--listen", "127.0.0.1:0", "--record", record.to_str().unwrap()], dir.path());
+    let mut run = spawn(
+        exe(),
+        &["run", "--bus", &iface(), "--listen", "127.0.0.1:0", "--record", record.to_str().unwrap()],
+        dir.path(),
+    );
     let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
     let addr = loop {
         let line = lines.next().expect("run printed its API address").unwrap();
@@ -129,22 +143,36 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     let case = table["cases"].as_array().unwrap().iter().find(|c| c["id"] == 19).unwrap().clone();
     let dy: Vec<f64> = case["dy_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     wait_json(&addr, 90, |s| {
-        s["drives"].as_array().is_some_and(|d| d.iter().zip(&dy).all(|(d, want)| d["lvdt_mm"].as_f64().is_some_and(|l| (l - want).abs() <= 0.05)))
+        s["drives"].as_array().is_some_and(|d| {
+            d.iter().zip(&dy).all(|(d, want)| d["lvdt_mm"].as_f64().is_some_and(|l| (l - want).abs() <= 0.05))
+        })
     });
     // The sim process dies: the daemon sees the heartbeats stop and quick-stops.
     drop(sim);
     let s = wait_json(&addr, 10, |s| s["mode"] == "estop");
-    assert!(s["drives"].as_array().unwrap().iter().any(|d| d["fault"].as_str().is_some_and(|f| f.contains("heartbeat lost"))), "{s}");
+    assert!(
+        s["drives"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|d| d["fault"].as_str().is_some_and(|f| f.contains("heartbeat lost"))),
+        "{s}"
+    );
     signal(&run, "TERM");
     let status = run.0.wait().unwrap();
     assert!(status.success(), "SIGTERM ends the run cleanly");
     // canplayer accepts the project's own log and replays it onto the second interface,
     // where the daemon's decoder (morphd monitor) reads it back.
     let log = record.join("bus.log");
-    let recorded = morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), "bus.log").unwrap();
+    let recorded =
+        morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), "bus.log").unwrap();
     let tpdos = recorded.iter().filter(|r| (0x181..=0x184).contains(&r.frame.raw_id())).count();
     assert!(tpdos > 100);
-    let mut monitor = spawn(exe(), &["monitor", "--bus", &iface2(), "--seconds", "120", "--count", &recorded.len().to_string()], dir.path());
+    let mut monitor = spawn(
+        exe(),
+        &["monitor", "--bus", &iface2(), "--seconds", "120", "--count", &recorded.len().to_string()],
+        dir.path(),
+    );
     let mut ready = String::new();
     BufReader::new(monitor.0.stderr.take().unwrap()).read_line(&mut ready).unwrap();
     assert!(ready.contains("listening on"), "{ready}");
@@ -166,7 +194,8 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
 
 #[test]
 fn python_canopen_talks_to_the_simulated_drive() {
-    let python = std::env::var("MORPHD_PYTHON").expect("MORPHD_PYTHON: a python with python-canopen (scripts/vcan-test.sh makes one)");
+    let python = std::env::var("MORPHD_PYTHON")
+        .expect("MORPHD_PYTHON: a python with python-canopen (scripts/vcan-test.sh makes one)");
     let dir = tempfile::tempdir().unwrap();
     let _sim = sim("5", dir.path());
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));

@@ -1,23 +1,13 @@
 //! Physics tests: the properties of the paper's model that a faithful simulation keeps.
 
 use super::*;
-use crate::gains::{Loop, Term, gain_table};
+use crate::sim::offline::{GainSource, loop_gains};
 
 /// The gains of configs/wing.toml as a drive applies them: rounded to EPOS units and
 /// converted back with the factors.
 fn wing() -> (Config, LoopGains) {
     let c = crate::config::builtin();
-    let rows = gain_table(&c.gains.resolve(&c.motor), &c.factors, &crate::od::epos2()).unwrap();
-    let get = |l: Loop, t: Term| rows.iter().find(|r| r.loop_ == l && r.term == t).unwrap().si_applied;
-    let g = LoopGains {
-        current: SiLoop { kp: get(Loop::Current, Term::P), ki: get(Loop::Current, Term::I), kd: 0.0 },
-        speed: SiLoop { kp: get(Loop::Speed, Term::P), ki: get(Loop::Speed, Term::I), kd: 0.0 },
-        position: SiLoop {
-            kp: get(Loop::Position, Term::P),
-            ki: get(Loop::Position, Term::I),
-            kd: get(Loop::Position, Term::D),
-        },
-    };
+    let g = loop_gains(&c, &crate::od::epos2(), GainSource::Drive).unwrap();
     (c, g)
 }
 
