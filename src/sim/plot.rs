@@ -104,6 +104,18 @@ pub fn svg(title: &str, x_label: &str, panels: &[Panel]) -> String {
                 let _ = write!(d, "{}{:.1},{:.1} ", if j == 0 { "M" } else { "L" }, sx(x), sy(y));
             }
             let _ = writeln!(s, r#"<path d="{d}" fill="none" stroke="{}" stroke-width="1.6"/>"#, series.color);
+        }
+        // The legend on a translucent box, so it reads over the curves.
+        let longest = panel.series.iter().map(|s| s.name.len()).max().unwrap_or(0) as f64;
+        let _ = writeln!(
+            s,
+            r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="white" fill-opacity="0.85" stroke="#ccc"/>"##,
+            LEFT + 6.0,
+            top + 6.0,
+            44.0 + 7.0 * longest,
+            8.0 + 16.0 * panel.series.len() as f64
+        );
+        for (i, series) in panel.series.iter().enumerate() {
             let ly = top + 16.0 + 16.0 * i as f64;
             let _ = writeln!(
                 s,
