@@ -263,3 +263,17 @@ async fn recording_counts_every_frame_and_a_replay_gives_the_same_feedback() {
         panic!("first difference at row {k}: replayed {} live {}", replayed[k], live[k]);
     }
 }
+
+#[tokio::test(start_paused = true)]
+async fn homing_makes_the_present_position_zero() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint([0.5, 0.4, 0.5, 0.4])).await.unwrap();
+    wait_for(&r.sup, 20.0, |s| s.drives.iter().all(|d| d.position_mm.is_some_and(|p| p > 0.35))).await;
+    r.sup.request(Request::Mode(Mode::Homing)).await.unwrap();
+    let s = wait_for(&r.sup, 2.0, |s| s.drives.iter().all(|d| d.position_mm.is_some_and(|p| p.abs() < 0.01))).await;
+    assert_eq!(s.mode, Mode::Manual, "homing returns to manual");
+    assert!(s.log.iter().any(|l| l.contains("homing done")));
+    // The skin did not move: only the reference did.
+    assert!(r.sims.snapshot(n(1)).await.unwrap().skin_mm > 0.3);
+}
