@@ -73,7 +73,7 @@ fn bad_config_gives_file_line_and_key() {
     let dir = tempfile::tempdir().unwrap();
     let cases = [
         ("resistance_ohm = 1.715", "resistance_ohm = -2.0", "motor.resistance_ohm"),
-        ("node_id = 1", "node_id = 128", "drives[1].node_id"),
+        ("\nnode_id = 1\n", "\nnode_id = 128\n", "drives[1].node_id"),
         ("node_id = 3", "node_id = 2", "drives[3].node_id"),
         ("supply_v = 24.0", "supply_v = 24.0\nvoltage = 3", "motor.voltage"),
         ("supply_v = 24.0", "", "motor.supply_v"),

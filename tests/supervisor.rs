@@ -277,3 +277,21 @@ async fn homing_makes_the_present_position_zero() {
     // The skin did not move: only the reference did.
     assert!(r.sims.snapshot(n(1)).await.unwrap().skin_mm > 0.3);
 }
+
+#[tokio::test(start_paused = true)]
+async fn the_drives_stop_by_themselves_when_the_master_heartbeat_stops() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint([1.0; 4])).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    // The host "dies": its heartbeat stops (the supervisor cannot react any more).
+    r.h.stop_heartbeat().unwrap();
+    let config = morphd::config::builtin();
+    let consumer = config.network.master_heartbeat.unwrap() * config.network.heartbeat_loss_factor;
+    tokio::time::sleep(consumer + Duration::from_millis(20)).await;
+    for k in 1..=4 {
+        let s = r.sims.snapshot(n(k)).await.unwrap();
+        assert_eq!(s.state, State::Fault, "node {k}: {s:?}");
+        assert_eq!(s.fault, Some(0x8130), "heartbeat error");
+    }
+}

@@ -42,6 +42,8 @@ pub(crate) enum Command {
     Unwatch(NodeId),
     StartSync(Duration),
     StopSync,
+    StartHeartbeat { node: NodeId, period: Duration },
+    StopHeartbeat,
     Subscribe(mpsc::UnboundedSender<MasterEvent>),
     Tap(mpsc::UnboundedSender<Tapped>),
 }
@@ -135,6 +137,8 @@ async fn run(
                     Command::Unwatch(node) => master.unwatch_heartbeat(node),
                     Command::StartSync(period) => master.start_sync(period, t),
                     Command::StopSync => master.stop_sync(),
+                    Command::StartHeartbeat { node, period } => master.start_heartbeat(node, period, t),
+                    Command::StopHeartbeat => master.stop_heartbeat(),
                     Command::Subscribe(tx) => out.subscribers.push(tx),
                     Command::Tap(tx) => out.taps.push(tx),
                 }

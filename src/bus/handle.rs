@@ -139,6 +139,15 @@ impl BusHandle {
         self.command(Command::StopSync)
     }
 
+    /// The master's own heartbeat, as `node`, every `period`.
+    pub fn start_heartbeat(&self, node: NodeId, period: Duration) -> Result<(), RequestError> {
+        self.command(Command::StartHeartbeat { node, period })
+    }
+
+    pub fn stop_heartbeat(&self) -> Result<(), RequestError> {
+        self.command(Command::StopHeartbeat)
+    }
+
     /// Every event from now on (heartbeat, EMCY, TPDO, other traffic), none dropped.
     pub fn subscribe(&self) -> Result<mpsc::UnboundedReceiver<MasterEvent>, RequestError> {
         let (tx, rx) = mpsc::unbounded_channel();

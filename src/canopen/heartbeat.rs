@@ -135,6 +135,39 @@ impl HeartbeatConsumer {
     }
 }
 
+/// A heartbeat producer (the master's own, so drives can tell when the host dies).
+#[derive(Debug)]
+pub struct HeartbeatProducer {
+    node: NodeId,
+    period: Duration,
+    next: Instant,
+    pending: bool,
+}
+
+impl HeartbeatProducer {
+    /// Produces from `now` on, reporting operational.
+    pub fn new(node: NodeId, period: Duration, now: Instant) -> Self {
+        HeartbeatProducer { node, period, next: now, pending: false }
+    }
+
+    pub fn handle_timeout(&mut self, now: Instant) {
+        if now >= self.next {
+            self.pending = true;
+            while self.next <= now {
+                self.next += self.period;
+            }
+        }
+    }
+
+    pub fn poll_transmit(&mut self) -> Option<super::Frame> {
+        std::mem::take(&mut self.pending).then(|| NmtState::Operational.heartbeat_frame(self.node))
+    }
+
+    pub fn poll_timeout(&self) -> Instant {
+        self.next
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -170,6 +203,21 @@ mod tests {
             drain(&mut c),
             vec![HeartbeatEvent::Recovered(n), HeartbeatEvent::State { node: n, state: NmtState::Operational }]
         );
+    }
+
+    #[test]
+    fn producer_sends_one_frame_per_period() {
+        let t0 = Instant::now();
+        let mut p = HeartbeatProducer::new(NodeId::new(127).unwrap(), Duration::from_millis(100), t0);
+        p.handle_timeout(t0);
+        let f = p.poll_transmit().unwrap();
+        assert_eq!((f.raw_id(), f.data()), (0x77F, &[0x05][..]));
+        assert_eq!(p.poll_transmit(), None);
+        assert_eq!(p.poll_timeout(), t0 + Duration::from_millis(100));
+        p.handle_timeout(t0 + Duration::from_millis(350));
+        assert!(p.poll_transmit().is_some());
+        assert_eq!(p.poll_transmit(), None, "late polls do not bunch frames");
+        assert_eq!(p.poll_timeout(), t0 + Duration::from_millis(400));
     }
 
     #[test]

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use super::cob::{self, CobKind};
 use super::emcy::{BadEmcy, Emcy};
-use super::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatRule};
+use super::heartbeat::{HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer, HeartbeatRule};
 use super::nmt::{NmtCommand, NmtState};
 use super::sdo::{RequestId, SdoClient, SdoCompletion, SdoConfig, SdoRequest};
 use super::sync::SyncProducer;
@@ -41,6 +41,7 @@ pub struct Master {
     clients: Vec<Option<SdoClient>>,
     heartbeat: HeartbeatConsumer,
     sync: Option<SyncProducer>,
+    producer: Option<HeartbeatProducer>,
     next_request: u64,
     transmit: VecDeque<Frame>,
     events: VecDeque<MasterEvent>,
@@ -53,6 +54,7 @@ impl Master {
             clients: (0..=127).map(|_| None).collect(),
             heartbeat: HeartbeatConsumer::default(),
             sync: None,
+            producer: None,
             next_request: 0,
             transmit: VecDeque::new(),
             events: VecDeque::new(),
@@ -122,6 +124,16 @@ impl Master {
         self.sync = None;
     }
 
+    /// Produces the master's own heartbeat as `node` every `period`.
+    pub fn start_heartbeat(&mut self, node: NodeId, period: Duration, now: Instant) {
+        self.producer = Some(HeartbeatProducer::new(node, period, now));
+        self.handle_timeout(now);
+    }
+
+    pub fn stop_heartbeat(&mut self) {
+        self.producer = None;
+    }
+
     /// Routes one received frame.
     pub fn handle_frame(&mut self, frame: Frame, now: Instant) {
         match cob::classify(frame.id()) {
@@ -157,6 +169,12 @@ impl Master {
         }
         self.heartbeat.handle_timeout(now);
         self.collect_heartbeat();
+        if let Some(p) = self.producer.as_mut() {
+            p.handle_timeout(now);
+            if let Some(f) = p.poll_transmit() {
+                self.transmit.push_back(f);
+            }
+        }
         if let Some(s) = self.sync.as_mut() {
             s.handle_timeout(now);
             while let Some(f) = s.poll_transmit() {
@@ -175,10 +193,15 @@ impl Master {
 
     pub fn poll_timeout(&self) -> Option<Instant> {
         let sdo = self.clients.iter().flatten().filter_map(SdoClient::poll_timeout).min();
-        [sdo, self.heartbeat.poll_timeout(), self.sync.as_ref().and_then(SyncProducer::poll_timeout)]
-            .into_iter()
-            .flatten()
-            .min()
+        [
+            sdo,
+            self.heartbeat.poll_timeout(),
+            self.sync.as_ref().and_then(SyncProducer::poll_timeout),
+            self.producer.as_ref().map(HeartbeatProducer::poll_timeout),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
     }
 }
 

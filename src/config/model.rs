@@ -68,6 +68,11 @@ pub struct Network {
     pub sync_period: Duration,
     pub sdo_timeout: Duration,
     pub sdo_retries: u32,
+    /// The node id the daemon's own heartbeat is sent with (0x700 + id).
+    pub master_node_id: crate::canopen::NodeId,
+    /// The daemon's heartbeat period; the drives treat its loss as a fault
+    /// (0x1016 consumer). `None`: no master heartbeat.
+    pub master_heartbeat: Option<Duration>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]

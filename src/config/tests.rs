@@ -66,10 +66,10 @@ fn negative_resistance_is_refused() {
 #[test]
 fn node_id_out_of_range() {
     for id in ["0", "128"] {
-        let e = bad(|t| t.replacen("node_id = 1", &format!("node_id = {id}"), 1));
+        let e = bad(|t| t.replacen("\nnode_id = 1\n", &format!("\nnode_id = {id}\n"), 1));
         assert_eq!(e.key, "drives[1].node_id", "{e}");
         assert!(e.message.contains("1..=127"), "{e}");
-        assert_eq!(e.line, line_of(WING_TOML, "node_id = 1"));
+        assert_eq!(e.line, WING_TOML.lines().position(|l| l == "node_id = 1").unwrap() + 1);
     }
 }
 
@@ -131,4 +131,18 @@ fn travel_limits_must_be_ordered() {
 fn unreadable_file_is_an_error() {
     let e = load(std::path::Path::new("/nonexistent/morphd.toml")).unwrap_err();
     assert!(e.to_string().starts_with("/nonexistent/morphd.toml:0:0:"), "{e}");
+}
+
+#[test]
+fn master_heartbeat_settings() {
+    let c = builtin();
+    assert_eq!(c.network.master_node_id.get(), 127);
+    assert_eq!(c.network.master_heartbeat, Some(std::time::Duration::from_millis(100)));
+    let e = bad(|t| t.replace("master_node_id = 127", "master_node_id = 3"));
+    assert_eq!(e.key, "network.master_node_id");
+    assert!(e.message.contains("act3"), "{e}");
+    let off = parse(&WING_TOML.replace("master_heartbeat_ms = 100", "master_heartbeat_ms = 0"), "t", None).unwrap();
+    assert_eq!(off.network.master_heartbeat, None);
+    let e = bad(|t| t.replace("master_heartbeat_ms = 100", "master_heartbeat_ms = 9000"));
+    assert_eq!(e.key, "network.master_heartbeat_ms");
 }

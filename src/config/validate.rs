@@ -70,6 +70,15 @@ impl Validator<'_> {
 
     pub fn config(&self, raw: RawConfig) -> R<Config> {
         let drives = self.drives(&raw.drives)?;
+        if let Some(v) = &raw.network.master_node_id
+            && let Some(d) = drives.iter().find(|d| i64::from(d.node_id.get()) == *v.get_ref())
+        {
+            return Err(self.err(
+                v,
+                "network.master_node_id",
+                format!("node id {} is drive {:?}'s: the master needs its own", d.node_id, d.name),
+            ));
+        }
         let supervision = self.supervision(&raw.supervision, &drives)?;
         Ok(Config {
             source: self.map.file.to_string(),
@@ -186,6 +195,18 @@ impl Validator<'_> {
             sync_period: self.ms(&n.sync_period_ms, "network.sync_period_ms", 65_535)?,
             sdo_timeout: self.ms(&n.sdo_timeout_ms, "network.sdo_timeout_ms", 60_000)?,
             sdo_retries: self.int_in(&n.sdo_retries, "network.sdo_retries", 0, 10, "retries")? as u32,
+            master_node_id: match &n.master_node_id {
+                Some(v) => {
+                    NodeId::try_from(*v.get_ref()).map_err(|e| self.err(v, "network.master_node_id", e.to_string()))?
+                }
+                None => NodeId::new(127).expect("127 is a node id"),
+            },
+            master_heartbeat: match &n.master_heartbeat_ms {
+                Some(v) if *v.get_ref() == 0 => None,
+                // The drives' consumer time (period x loss factor) must fit 0x1016's 16 bits.
+                Some(v) => Some(self.ms(v, "network.master_heartbeat_ms", 6553)?),
+                None => Some(Duration::from_millis(100)),
+            },
         })
     }
 

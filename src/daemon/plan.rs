@@ -56,6 +56,18 @@ const MOTOR_TYPE_EC_BLOCK: u64 = 11;
 /// Incremental encoder with index.
 const SENSOR_ENCODER_WITH_INDEX: u64 = 1;
 
+/// The 0x1016 entry that makes a drive watch the daemon's heartbeat: node id in bits
+/// 16-23, the time after which it is lost (period x loss factor) in bits 0-15; 0 = off.
+pub fn master_heartbeat_consumer(config: &Config) -> u32 {
+    match config.network.master_heartbeat {
+        None => 0,
+        Some(p) => {
+            let ms = (p.as_millis() as u32 * config.network.heartbeat_loss_factor).min(0xFFFF);
+            (u32::from(config.network.master_node_id.get()) << 16) | ms
+        }
+    }
+}
+
 /// The feedback TPDO's mapping.
 pub fn feedback_map(od: &ObjectDictionary) -> Result<PdoMap, PdoError> {
     PdoMap::from_od(od, &[STATUSWORD, POSITION_ACTUAL, LVDT_INPUT])
@@ -136,6 +148,11 @@ pub fn plan(config: &Config, od: &ObjectDictionary, drive: &Drive) -> Result<Dri
             object: at(0x1017, 0),
             value: u(config.network.heartbeat_period.as_millis() as u64),
             what: "producer heartbeat, ms",
+        },
+        Param {
+            object: at(0x1016, 1),
+            value: u(master_heartbeat_consumer(config).into()),
+            what: "consumer heartbeat of the master (node << 16 | ms)",
         },
     ]);
     for prm in &params {

@@ -259,6 +259,10 @@ pub async fn start(
     for d in &config.drives {
         h.watch_heartbeat(d.node_id, rule).map_err(|_| StartError::Bus)?;
     }
+    if let Some(period) = config.network.master_heartbeat {
+        // From now on the drives watch it (0x1016): if this host dies, they stop.
+        h.start_heartbeat(config.network.master_node_id, period).map_err(|_| StartError::Bus)?;
+    }
     s.bring_up(&config.drives.iter().map(|d| d.node_id).collect::<Vec<_>>()).await.map_err(StartError::Enable)?;
     h.start_sync(config.network.sync_period).map_err(|_| StartError::Bus)?;
     s.log("supervision started: drives in operation enabled, SYNC running".into());

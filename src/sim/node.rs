@@ -61,6 +61,8 @@ pub struct SimNode {
     tpdo_last: [Option<Vec<u8>>; 4],
     tpdo_last_at: [Option<Instant>; 4],
     mm_per_count: f64,
+    /// The last heartbeat of the node 0x1016:01 watches; monitoring starts with the first.
+    consumer_last: Option<Instant>,
 }
 
 impl SimNode {
@@ -89,6 +91,7 @@ impl SimNode {
             tpdo_last: Default::default(),
             tpdo_last_at: [None; 4],
             mm_per_count: config.mechanism.travel_mm_per_rev / f64::from(config.mechanism.encoder_counts_per_rev),
+            consumer_last: None,
         };
         n.boot(now);
         n
@@ -111,6 +114,7 @@ impl SimNode {
         self.server.reset();
         self.sync_rpdo = Default::default();
         self.tpdo_last = Default::default();
+        self.consumer_last = None;
         self.send(NmtState::BootUp.heartbeat_frame(self.node));
         self.restart_heartbeat(now);
         self.drive.cycle(&mut self.store);
@@ -141,11 +145,37 @@ impl SimNode {
         }
     }
 
+    /// The consumer heartbeat entry 0x1016:01: the watched node and its time.
+    fn consumer(&self) -> Option<(u16, Duration)> {
+        let v = self.store.unsigned(ObjectIndex::new(0x1016, 1));
+        let (node, ms) = (((v >> 16) & 0x7F) as u16, v & 0xFFFF);
+        (node != 0 && ms != 0).then(|| (node, Duration::from_millis(ms)))
+    }
+
+    /// Heartbeat consumer (CiA 301): a watched producer silent for longer than its time
+    /// is a heartbeat error (EMCY 0x8130), and the drive enters fault.
+    fn check_consumer(&mut self) {
+        let (Some((node, time)), Some(last)) = (self.consumer(), self.consumer_last) else { return };
+        if self.now > last + time {
+            self.consumer_last = None;
+            let silent = (self.now - last).as_millis().min(u128::from(u16::MAX)) as u16;
+            let b = silent.to_le_bytes();
+            self.drive.raise(0x8130, [node as u8, b[0], b[1], 0, 0]);
+            if self.drive.raised.is_empty() {
+                // Already in fault: the drive is stopped; report the error anyway.
+                self.emcy(0x8130, [node as u8, b[0], b[1], 0, 0]);
+            }
+            self.announce_faults();
+        }
+    }
+
     /// Advances the physics and the 1 ms application cycles up to `now`.
     fn advance(&mut self, now: Instant) {
         let dt = self.drive.actuator.time_step();
         while self.next_cycle <= now {
             let cycle_end = self.next_cycle + Duration::from_millis(1);
+            self.now = self.next_cycle;
+            self.check_consumer();
             self.drive.cycle(&mut self.store);
             self.announce_faults();
             self.sample_inputs();
@@ -231,6 +261,12 @@ impl SimNode {
                 self.nmt_command(command, now);
             }
             return;
+        }
+        if let Some((node, _)) = self.consumer()
+            && id == cob::HEARTBEAT_BASE + node
+            && frame.len() == 1
+        {
+            self.consumer_last = Some(now);
         }
         if self.nmt == NmtState::Stopped {
             return;

@@ -98,7 +98,7 @@ pub fn svg(title: &str, x_label: &str, panels: &[Panel]) -> String {
             top + PANEL_H + 34.0,
             esc(x_label)
         );
-        for (i, series) in panel.series.iter().enumerate() {
+        for series in &panel.series {
             let mut d = String::new();
             for (j, &(x, y)) in series.points.iter().enumerate() {
                 let _ = write!(d, "{}{:.1},{:.1} ", if j == 0 { "M" } else { "L" }, sx(x), sy(y));
