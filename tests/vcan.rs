@@ -208,3 +208,41 @@ fn python_canopen_talks_to_the_simulated_drive() {
     assert!(o.status.success(), "{}\n{}", text(&o.stdout), text(&o.stderr));
     assert!(text(&o.stdout).contains("all checks passed"));
 }
+
+/// The first number after `= ` in a `morphd sdo read` line.
+fn read_value(node: u8, index: &str, sub: &str) -> u64 {
+    let o = morphd(&["sdo", "--bus", &iface(), "--node", &node.to_string(), "read", index, sub]);
+    let out = text(&o.stdout);
+    assert!(o.status.success(), "{out}{}", text(&o.stderr));
+    out.split("= ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{out}"))
+}
+
+#[test]
+fn the_drives_stop_by_themselves_when_the_daemon_is_killed() {
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = sim("1,2,3,4", dir.path());
+    let mut run = spawn(exe(), &["run", "--bus", &iface(), "--listen", "127.0.0.1:0"], dir.path());
+    let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
+    let addr = loop {
+        let line = lines.next().expect("run printed its API address").unwrap();
+        if let Some(rest) = line.strip_prefix("control API on http://") {
+            break rest.trim_end_matches("/api/status").to_string();
+        }
+    };
+    std::thread::spawn(move || for _ in lines {});
+    assert_eq!(http(&addr, "POST", "/api/setpoint", Some(r#"{"dy_mm": [1.0, 1.0, 1.0, 1.0]}"#)).0, 200);
+    std::thread::sleep(Duration::from_millis(500));
+    signal(&run, "KILL");
+    let _ = run.0.wait();
+    // Consumer time: 100 ms x 3; then the drives fault with a heartbeat error.
+    std::thread::sleep(Duration::from_millis(800));
+    for node in 1..=4u8 {
+        let sw = read_value(node, "0x6041", "0");
+        assert!(sw & 0x0008 != 0, "node {node} not in fault: statusword 0x{sw:04X}");
+        assert_eq!(read_value(node, "0x1003", "1") & 0xFFFF, 0x8130, "node {node}: last error");
+    }
+}

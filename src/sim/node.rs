@@ -389,8 +389,7 @@ impl SimNode {
     }
 
     fn on_controlword(&mut self, word: u16) {
-        let store = self.store.clone();
-        self.drive.on_controlword(word, &store);
+        self.drive.on_controlword(word, &self.store);
         self.drive.cycle(&mut self.store);
         self.announce_faults();
     }
