@@ -76,6 +76,7 @@ if native; then
 else
     say "this kernel has no SocketCAN (no vcan): booting a Debian kernel with vcan under QEMU (virtme-ng)"
     command -v qemu-system-x86_64 >/dev/null || apt_install qemu-system-x86
+    command -v modprobe >/dev/null || apt_install kmod
     [ -x /bin/busybox ] && file /bin/busybox 2>/dev/null | grep -q static || dpkg -s busybox-static >/dev/null 2>&1 || apt_install busybox-static
     kernel=""
     for k in $(ls -1 /boot/vmlinuz-* 2>/dev/null | sort -V -r); do
