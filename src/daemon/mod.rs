@@ -5,6 +5,7 @@ pub mod commission;
 pub mod feedback;
 pub mod flight_cases;
 pub mod plan;
+pub mod procedures;
 pub mod recorder;
 pub mod setpoints;
 pub mod status;

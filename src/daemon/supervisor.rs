@@ -16,6 +16,7 @@ use super::commission::{Options, commission};
 use super::feedback::FeedbackDecoder;
 use super::flight_cases::FlightCaseTable;
 use super::plan;
+use super::procedures;
 use super::recorder::{Counts, Recorder};
 use super::setpoints;
 use super::status::{DriveStatus, Mode, Status};
@@ -25,10 +26,10 @@ use crate::canopen::master::MasterEvent;
 use crate::canopen::nmt::{NmtCommand, NmtState};
 use crate::canopen::pdo::{Direction, PdoConfig};
 use crate::canopen::sync::sync_frame;
-use crate::canopen::{Frame, NodeId, ObjectIndex};
+use crate::canopen::{Frame, NodeId};
 use crate::cia402::{State, controlword as cw, statusword as sw};
 use crate::config::{Config, FaultReaction};
-use crate::od::{DataType, ObjectDictionary, Value};
+use crate::od::{ObjectDictionary, Value};
 
 /// Why a request was refused; maps to an HTTP status.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -128,43 +129,6 @@ struct Supervisor {
 
 fn index_of(config: &Config, node: NodeId) -> Option<usize> {
     config.drives.iter().position(|d| d.node_id == node)
-}
-
-/// Takes one drive to operation enabled over SDO, step by step, within `timeout`.
-pub async fn enable_drive(h: &BusHandle, node: NodeId, timeout: Duration) -> Result<(), String> {
-    let deadline = Instant::now() + timeout;
-    let mut last = None;
-    loop {
-        let word = h
-            .read(node, ObjectIndex::new(0x6041, 0), DataType::Unsigned16)
-            .await
-            .map_err(|e| format!("node {node}: {e}"))?;
-        let word = word.as_i128().unwrap_or(0) as u16;
-        let state = State::from_statusword(word);
-        if state == State::OperationEnabled {
-            return Ok(());
-        }
-        if Instant::now() >= deadline {
-            let tried = last.map(|c: u16| format!("; last controlword 0x{c:04X}")).unwrap_or_default();
-            let hint = if state == State::Fault { ": the fault does not clear on reset" } else { "" };
-            return Err(format!(
-                "node {node} is still {state} (statusword 0x{word:04X}) after {timeout:?}{tried}{hint}"
-            ));
-        }
-        if let Some(c) = state.next_command_towards(State::OperationEnabled) {
-            // A fault reset is an edge: the bit must be low first.
-            if c == cw::FAULT_RESET_CMD {
-                h.write(node, ObjectIndex::new(0x6040, 0), &Value::Unsigned(0), DataType::Unsigned16)
-                    .await
-                    .map_err(|e| format!("node {node}: {e}"))?;
-            }
-            h.write(node, ObjectIndex::new(0x6040, 0), &Value::Unsigned(c.into()), DataType::Unsigned16)
-                .await
-                .map_err(|e| format!("node {node}: {e}"))?;
-            last = Some(c);
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
 }
 
 /// Starts supervision on a bus whose driver `h` is running.
@@ -289,21 +253,15 @@ impl Supervisor {
     /// NMT start and CiA 402 enable for these nodes, concurrently.
     async fn bring_up(&mut self, nodes: &[NodeId]) -> Result<(), String> {
         let timeout = self.config.supervision.enable_timeout;
-        let mut tasks = Vec::new();
-        for &n in nodes {
-            let h = self.h.clone();
-            tasks.push(tokio::spawn(async move {
+        let h = self.h.clone();
+        procedures::on_all(nodes, move |n| {
+            let h = h.clone();
+            async move {
                 h.nmt(NmtCommand::Start, Some(n)).await.map_err(|e| e.to_string())?;
-                enable_drive(&h, n, timeout).await
-            }));
-        }
-        let mut errors = Vec::new();
-        for t in tasks {
-            if let Err(e) = t.await.expect("enable task") {
-                errors.push(e);
+                procedures::enable_drive(&h, n, timeout).await
             }
-        }
-        if errors.is_empty() { Ok(()) } else { Err(errors.join("; ")) }
+        })
+        .await
     }
 
     fn counts_per_mm(&self) -> f64 {
@@ -466,53 +424,18 @@ impl Supervisor {
 
     async fn homing(&mut self) -> Result<(), Refusal> {
         let timeout = self.config.supervision.enable_timeout;
-        let at = ObjectIndex::new;
-        let mut tasks = Vec::new();
-        for d in &self.config.drives {
-            let (h, n) = (self.h.clone(), d.node_id);
-            tasks.push(tokio::spawn(async move {
-                let w = |o: ObjectIndex, v: Value, t: DataType| {
-                    let h = h.clone();
-                    async move { h.write(n, o, &v, t).await.map_err(|e| format!("node {n}: {e}")) }
-                };
-                w(at(0x6060, 0), Value::Signed(6), DataType::Integer8).await?;
-                w(at(0x6098, 0), Value::Signed(35), DataType::Integer8).await?;
-                w(at(0x6040, 0), Value::Unsigned(0x0F), DataType::Unsigned16).await?;
-                w(at(0x6040, 0), Value::Unsigned(0x1F), DataType::Unsigned16).await?;
-                let deadline = Instant::now() + timeout;
-                loop {
-                    let word =
-                        h.read(n, at(0x6041, 0), DataType::Unsigned16).await.map_err(|e| format!("node {n}: {e}"))?;
-                    let word = word.as_i128().unwrap_or(0) as u16;
-                    if word & sw::BIT13 != 0 {
-                        return Err(format!("node {n}: homing error (statusword 0x{word:04X})"));
-                    }
-                    if word & sw::BIT12 != 0 {
-                        break;
-                    }
-                    if Instant::now() >= deadline {
-                        return Err(format!("node {n}: homing not attained within {timeout:?}"));
-                    }
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                }
-                w(at(0x6040, 0), Value::Unsigned(0x0F), DataType::Unsigned16).await?;
-                w(at(0x6060, 0), Value::Signed(1), DataType::Integer8).await
-            }));
-        }
-        let mut errors = Vec::new();
-        for t in tasks {
-            if let Err(e) = t.await.expect("homing task") {
-                errors.push(e);
-            }
-        }
-        if errors.is_empty() {
-            self.sent = [0.0; 4];
-            self.desired = None;
-            self.log("homing done: every actuator's present position is its zero (method 35)".into());
-            Ok(())
-        } else {
-            Err(Refusal::Failed(errors.join("; ")))
-        }
+        let nodes: Vec<NodeId> = self.config.drives.iter().map(|d| d.node_id).collect();
+        let h = self.h.clone();
+        procedures::on_all(&nodes, move |n| {
+            let h = h.clone();
+            async move { procedures::home_drive(&h, n, timeout).await }
+        })
+        .await
+        .map_err(Refusal::Failed)?;
+        self.sent = [0.0; 4];
+        self.desired = None;
+        self.log("homing done: every actuator's present position is its zero (method 35)".into());
+        Ok(())
     }
 
     async fn reset(&mut self) -> Result<(), Refusal> {
