@@ -33,6 +33,10 @@ async fn write(h: &BusHandle, n: NodeId, o: ObjectIndex, v: Value, t: DataType) 
     h.write(n, o, &v, t).await.map_err(|e| format!("node {n}: {e}"))
 }
 
+async fn controlword(h: &BusHandle, n: NodeId, word: u16) -> Result<(), String> {
+    write(h, n, ObjectIndex::new(0x6040, 0), Value::Unsigned(word.into()), DataType::Unsigned16).await
+}
+
 async fn statusword(h: &BusHandle, n: NodeId) -> Result<u16, String> {
     let v = h.read(n, ObjectIndex::new(0x6041, 0), DataType::Unsigned16).await.map_err(|e| format!("node {n}: {e}"))?;
     Ok(v.as_i128().unwrap_or(0) as u16)
@@ -43,11 +47,7 @@ pub async fn enable_drive(h: &BusHandle, node: NodeId, timeout: Duration) -> Res
     let deadline = Instant::now() + timeout;
     let mut last = None;
     loop {
-        let word = h
-            .read(node, ObjectIndex::new(0x6041, 0), DataType::Unsigned16)
-            .await
-            .map_err(|e| format!("node {node}: {e}"))?;
-        let word = word.as_i128().unwrap_or(0) as u16;
+        let word = statusword(h, node).await?;
         let state = State::from_statusword(word);
         if state == State::OperationEnabled {
             return Ok(());
@@ -62,13 +62,9 @@ pub async fn enable_drive(h: &BusHandle, node: NodeId, timeout: Duration) -> Res
         if let Some(c) = state.next_command_towards(State::OperationEnabled) {
             // A fault reset is an edge: the bit must be low first.
             if c == cw::FAULT_RESET_CMD {
-                h.write(node, ObjectIndex::new(0x6040, 0), &Value::Unsigned(0), DataType::Unsigned16)
-                    .await
-                    .map_err(|e| format!("node {node}: {e}"))?;
+                controlword(h, node, 0).await?;
             }
-            h.write(node, ObjectIndex::new(0x6040, 0), &Value::Unsigned(c.into()), DataType::Unsigned16)
-                .await
-                .map_err(|e| format!("node {node}: {e}"))?;
+            controlword(h, node, c).await?;
             last = Some(c);
         }
         tokio::time::sleep(Duration::from_millis(10)).await;
@@ -104,6 +100,6 @@ pub async fn home_drive(h: &BusHandle, n: NodeId, timeout: Duration) -> Result<(
         }
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    write(h, n, at(0x6040, 0), Value::Unsigned(cw::ENABLE_OPERATION_CMD.into()), DataType::Unsigned16).await?;
+    controlword(h, n, cw::ENABLE_OPERATION_CMD).await?;
     write(h, n, at(0x6060, 0), Value::Signed(1), DataType::Integer8).await
 }
