@@ -77,15 +77,9 @@ pub async fn home_drive(h: &BusHandle, n: NodeId, timeout: Duration) -> Result<(
     let at = ObjectIndex::new;
     write(h, n, at(0x6060, 0), Value::Signed(6), DataType::Integer8).await?;
     write(h, n, at(0x6098, 0), Value::Signed(35), DataType::Integer8).await?;
-    write(h, n, at(0x6040, 0), Value::Unsigned(cw::ENABLE_OPERATION_CMD.into()), DataType::Unsigned16).await?;
-    write(
-        h,
-        n,
-        at(0x6040, 0),
-        Value::Unsigned((cw::ENABLE_OPERATION_CMD | cw::NEW_SET_POINT).into()),
-        DataType::Unsigned16,
-    )
-    .await?;
+    controlword(h, n, cw::ENABLE_OPERATION_CMD).await?;
+    // Bit 4 starts homing in mode 6.
+    controlword(h, n, cw::ENABLE_OPERATION_CMD | cw::NEW_SET_POINT).await?;
     let deadline = Instant::now() + timeout;
     loop {
         let word = statusword(h, n).await?;
