@@ -8,6 +8,7 @@ pub mod faults;
 pub mod lvdt;
 pub mod node;
 pub mod offline;
+pub mod pdo_rules;
 pub mod plot;
 pub mod profile;
 pub mod runner;

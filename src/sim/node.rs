@@ -12,6 +12,7 @@ use super::actuator::{Actuator, LoopGains, Plant};
 use super::drive::{self, Drive};
 use super::faults::{Fault, FaultState};
 use super::lvdt::Lvdt;
+use super::pdo_rules;
 use super::store::Store;
 use crate::canopen::nmt::{NmtCommand, NmtState};
 use crate::canopen::sdo::AbortCode;
@@ -340,7 +341,7 @@ impl SimNode {
     }
 
     fn rpdo(&mut self, n: u8, data: &[u8]) {
-        let Some(map) = self.mapping(0x1600 + u16::from(n)) else { return };
+        let Some(map) = pdo_rules::mapping(&self.store, 0x1600 + u16::from(n)) else { return };
         let bytes: usize = map.iter().map(|(_, size)| size).sum();
         if data.len() != bytes {
             // CiA 301: a PDO of the wrong length is not applied and is reported.
@@ -353,18 +354,6 @@ impl SimNode {
         } else {
             self.apply_rpdo(&map, data);
         }
-    }
-
-    /// The mapped objects of a mapping record and their sizes in bytes.
-    fn mapping(&self, index: u16) -> Option<Vec<(ObjectIndex, usize)>> {
-        let count = self.store.unsigned(ObjectIndex::new(index, 0)) as u8;
-        (1..=count)
-            .map(|k| {
-                let v = self.store.unsigned(ObjectIndex::new(index, k)) as u32;
-                let o = ObjectIndex::new((v >> 16) as u16, (v >> 8) as u8);
-                Some((o, usize::from((v & 0xFF) as u8 / 8)))
-            })
-            .collect()
     }
 
     /// Applies a whole RPDO, then its controlword: a drive takes a PDO as one unit, so a
@@ -404,7 +393,7 @@ impl SimNode {
     }
 
     fn tpdo_data(&self, n: u8) -> Option<Vec<u8>> {
-        let map = self.mapping(0x1A00 + u16::from(n))?;
+        let map = pdo_rules::mapping(&self.store, 0x1A00 + u16::from(n))?;
         let mut out = Vec::with_capacity(8);
         for (o, _) in map {
             let e = self.store.entry(o).ok()?;
@@ -452,7 +441,7 @@ impl SimNode {
         }
         for n in 0..4u8 {
             if let Some(data) = self.sync_rpdo[usize::from(n)].take()
-                && let Some(map) = self.mapping(0x1600 + u16::from(n))
+                && let Some(map) = pdo_rules::mapping(&self.store, 0x1600 + u16::from(n))
             {
                 self.apply_rpdo(&map, &data);
             }
@@ -507,65 +496,6 @@ impl SimNode {
         }
         t
     }
-
-    /// Checks a write to a PDO communication or mapping record.
-    fn check_pdo_write(&self, o: ObjectIndex, v: &Value) -> Result<(), AbortCode> {
-        let value = v.as_i128().unwrap_or(0) as u64;
-        let (comm_index, is_map) = match o.index {
-            0x1400..=0x1403 | 0x1800..=0x1803 => (o.index, false),
-            0x1600..=0x1603 => (o.index - 0x200, true),
-            0x1A00..=0x1A03 => (o.index - 0x200, true),
-            _ => return Ok(()),
-        };
-        let valid = self.store.unsigned(ObjectIndex::new(comm_index, 1)) & PDO_INVALID == 0;
-        if !is_map {
-            if o.sub == 1 {
-                let old = self.store.unsigned(o);
-                // The COB-ID of a valid PDO cannot change (CiA 301).
-                if valid && value & PDO_INVALID == 0 && (old & 0x7FF) != (value & 0x7FF) {
-                    return Err(AbortCode::VALUE_RANGE);
-                }
-                // 11-bit identifiers only (bit 29 set, or bits 11..28, would be 29-bit frames).
-                if value & 0x7FF == 0 || value & 0x3FFF_F800 != 0 {
-                    return Err(AbortCode::VALUE_RANGE);
-                }
-            }
-            return Ok(());
-        }
-        if valid {
-            // Mapping changes only while the PDO is invalid.
-            return Err(AbortCode::PARAMETER_INCOMPATIBLE);
-        }
-        let count = self.store.unsigned(ObjectIndex::new(o.index, 0));
-        if o.sub > 0 {
-            if count != 0 {
-                return Err(AbortCode::PARAMETER_INCOMPATIBLE);
-            }
-            return if value == 0 { Ok(()) } else { self.check_mappable(value as u32, o.index >= 0x1A00).map(|_| ()) };
-        }
-        let mut bits = 0u32;
-        for k in 1..=value as u8 {
-            let entry = self.store.unsigned(ObjectIndex::new(o.index, k)) as u32;
-            bits += self.check_mappable(entry, o.index >= 0x1A00)?;
-        }
-        if bits > 64 {
-            return Err(AbortCode::PDO_TOO_LONG);
-        }
-        Ok(())
-    }
-
-    /// A mapping entry must name a mappable object with its own length; returns the bits.
-    fn check_mappable(&self, entry: u32, transmit: bool) -> Result<u32, AbortCode> {
-        let o = ObjectIndex::new((entry >> 16) as u16, (entry >> 8) as u8);
-        let bits = entry & 0xFF;
-        let e = self.store.entry(o).map_err(|_| AbortCode::NOT_MAPPABLE)?;
-        let right_way = if transmit { e.access.readable() } else { e.access.writable() };
-        let size = e.data_type.size().map(|s| 8 * s as u32);
-        if !e.pdo_mappable || !right_way || size != Some(bits) {
-            return Err(AbortCode::NOT_MAPPABLE);
-        }
-        Ok(bits)
-    }
 }
 
 impl ObjectAccess for SimNode {
@@ -605,7 +535,7 @@ impl ObjectAccess for SimNode {
                 }
             }
             (0x6060, 0) if !drive::SUPPORTED_MODES.contains(&(raw as i8)) => return Err(AbortCode::VALUE_RANGE),
-            _ => self.check_pdo_write(at, &v)?,
+            _ => pdo_rules::check_write(&self.store, at, &v)?,
         }
         self.apply(at, v);
         if at == ObjectIndex::new(0x1017, 0) {
