@@ -56,8 +56,41 @@ fn sdo(data: &[u8], request: bool, od: Option<&ObjectDictionary>) -> String {
     }
 }
 
+/// PDO mappings to decode with: (TPDO or RPDO, PDO number, mapping).
+#[derive(Debug, Clone, Default)]
+pub struct PdoMaps {
+    pub maps: Vec<(super::pdo::Direction, u8, super::pdo::PdoMap)>,
+}
+
+impl PdoMaps {
+    fn decode(&self, dir: super::pdo::Direction, k: u8, data: &[u8], od: Option<&ObjectDictionary>) -> Option<String> {
+        let (_, _, map) = self.maps.iter().find(|(d, n, _)| *d == dir && *n == k)?;
+        let values = map.decode(data).ok()?;
+        let parts: Vec<String> = values
+            .iter()
+            .map(|(o, v)| {
+                let name = od.and_then(|od| od.entry(*o)).map_or_else(|| o.to_string(), |e| e.name.clone());
+                match (o.index, v.as_i128()) {
+                    (0x6041, Some(w)) => {
+                        format!("{name} 0x{w:04X} ({})", crate::cia402::State::from_statusword(w as u16))
+                    }
+                    (0x6040, Some(w)) => format!("{name} 0x{w:04X}"),
+                    _ => format!("{name} {v}"),
+                }
+            })
+            .collect();
+        Some(parts.join(", "))
+    }
+}
+
 /// One line describing a frame.
 pub fn describe(frame: &Frame, od: Option<&ObjectDictionary>) -> String {
+    describe_with(frame, od, &PdoMaps::default())
+}
+
+/// One line describing a frame, decoding PDOs whose mapping is known.
+pub fn describe_with(frame: &Frame, od: Option<&ObjectDictionary>, pdos: &PdoMaps) -> String {
+    use super::pdo::Direction;
     let d = frame.data();
     if frame.is_remote() {
         return format!("remote request on {}", frame.id());
@@ -73,8 +106,14 @@ pub fn describe(frame: &Frame, od: Option<&ObjectDictionary>) -> String {
             Ok(e) => e.to_string(),
             Err(e) => e.to_string(),
         },
-        CobKind::Tpdo(k, node) => format!("node {node} TPDO{k}: {}", hex(d)),
-        CobKind::Rpdo(k, node) => format!("node {node} RPDO{k}: {}", hex(d)),
+        CobKind::Tpdo(k, node) => match pdos.decode(Direction::Tpdo, k, d, od) {
+            Some(text) => format!("node {node} TPDO{k}: {} = {text}", hex(d)),
+            None => format!("node {node} TPDO{k}: {}", hex(d)),
+        },
+        CobKind::Rpdo(k, node) => match pdos.decode(Direction::Rpdo, k, d, od) {
+            Some(text) => format!("node {node} RPDO{k}: {} = {text}", hex(d)),
+            None => format!("node {node} RPDO{k}: {}", hex(d)),
+        },
         CobKind::SdoRx(node) => format!("node {node} SDO request: {}", sdo(d, true, od)),
         CobKind::SdoTx(node) => format!("node {node} SDO reply: {}", sdo(d, false, od)),
         CobKind::Heartbeat(node) => match NmtState::from_heartbeat(d) {
@@ -110,5 +149,16 @@ mod tests {
         let abort = f(0x581, &[0x80, 0xF9, 0x60, 0x01, 0x31, 0x00, 0x09, 0x06]);
         assert!(abort.contains("abort 0x60F9:01") && abort.contains("too high"), "{abort}");
         assert_eq!(f(0x182, &[1, 2]), "node 2 TPDO1: 01 02");
+        let maps = PdoMaps {
+            maps: vec![(crate::canopen::pdo::Direction::Tpdo, 1, crate::daemon::plan::feedback_map(&od).unwrap())],
+        };
+        let line =
+            describe_with(&Frame::internal(0x182, &[0x37, 0x06, 0x00, 0x10, 0, 0, 0xBE, 0x0A]), Some(&od), &maps);
+        assert_eq!(
+            line,
+            "node 2 TPDO1: 37 06 00 10 00 00 BE 0A = Statusword 0x0637 (operation enabled), Position Actual Value 4096, Analog Input 1 2750"
+        );
+        // A frame that does not fit the mapping is shown raw.
+        assert_eq!(describe_with(&Frame::internal(0x182, &[1]), Some(&od), &maps), "node 2 TPDO1: 01");
     }
 }

@@ -11,7 +11,8 @@ use super::ConfigArg;
 use super::bus_arg::{BusArg, load_od, runtime};
 use crate::bus::candump::{self, LogRecord};
 use crate::bus::socketcan::Received;
-use crate::canopen::describe::describe;
+use crate::canopen::describe::{PdoMaps, describe_with};
+use crate::canopen::pdo::Direction;
 
 #[derive(Debug, clap::Args)]
 pub struct MonitorArgs {
@@ -39,13 +40,20 @@ pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
         Some(p) => std::sync::Arc::new(crate::od::eds::load(p)?),
         None => load_od(&config)?,
     };
+    // The daemon's own mappings (what `commission` configures), to decode its PDOs.
+    let maps = PdoMaps {
+        maps: vec![
+            (Direction::Tpdo, 1, crate::daemon::plan::feedback_map(&od)?),
+            (Direction::Rpdo, 1, crate::daemon::plan::setpoint_map(&od)?),
+        ],
+    };
     let mut out = std::io::stdout().lock();
     if let Some(path) = &args.replay {
         let file = path.display().to_string();
         let f = std::fs::File::open(path).with_context(|| format!("opening {file}"))?;
         let records = candump::read_all(std::io::BufReader::new(f), &file)?;
         for r in records.iter().take(args.count.map_or(usize::MAX, |c| c as usize)) {
-            writeln!(out, "{}  {}", r.to_line(), describe(&r.frame, Some(&od)))?;
+            writeln!(out, "{}  {}", r.to_line(), describe_with(&r.frame, Some(&od), &maps))?;
         }
         return Ok(ExitCode::SUCCESS);
     }
@@ -73,7 +81,7 @@ pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
                 Received::Frame(frame) => {
                     let time = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default();
                     let r = LogRecord { time, iface: opened.name.clone(), frame };
-                    writeln!(out, "{}  {}", r.to_line(), describe(&frame, Some(&od)))?;
+                    writeln!(out, "{}  {}", r.to_line(), describe_with(&frame, Some(&od), &maps))?;
                     seen += 1;
                 }
                 Received::Foreign(what) => writeln!(out, "(not CANopen) {what}")?,
