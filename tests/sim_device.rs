@@ -377,3 +377,14 @@ async fn rpdos_apply_at_sync_and_wrong_lengths_are_reported() {
         .find_map(|e| if let MasterEvent::Emcy(e) = e { Some(e) } else { None });
     assert_eq!(emcy.map(|e| e.code), Some(0x8210), "PDO length error");
 }
+
+#[tokio::test(start_paused = true)]
+async fn faults_from_the_configuration_apply_at_start() {
+    let bus = MemoryBus::new();
+    let mut config = morphd::config::builtin();
+    config.sim.faults = vec![(N, Fault::AbortNext { object: None, code: AbortCode::HARDWARE_ERROR })];
+    let (_sim, _t) = runner::spawn(BusPort::Memory(bus.port()), &config, Arc::new(od()), &[N]);
+    let (h, _d) = bus::spawn(BusPort::Memory(bus.port()), SdoConfig::default());
+    assert_eq!(abort_of(h.upload(N, o(0x1000, 0)).await), AbortCode::HARDWARE_ERROR);
+    assert!(h.upload(N, o(0x1000, 0)).await.is_ok());
+}

@@ -26,9 +26,7 @@ pub struct SimArgs {
 }
 
 fn parse_fault(s: &str) -> anyhow::Result<(NodeId, Fault)> {
-    let (node, fault) = s.split_once(':').with_context(|| format!("--fault {s:?}: expected NODE:FAULT"))?;
-    let node: NodeId = node.parse().map_err(|e: String| anyhow::anyhow!("--fault {s:?}: {e}"))?;
-    Ok((node, Fault::parse(fault).map_err(|e| anyhow::anyhow!("--fault: {e}"))?))
+    Fault::parse_for_node(s).map_err(|e| anyhow::anyhow!("--fault: {e}"))
 }
 
 pub fn run(args: &SimArgs) -> anyhow::Result<ExitCode> {

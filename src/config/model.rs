@@ -40,6 +40,8 @@ pub struct Sim {
     pub lvdt_noise_mv: f64,
     /// Seed of the noise; each node adds its node id.
     pub seed: u64,
+    /// Faults the simulated drives start with, as (node, fault).
+    pub faults: Vec<(NodeId, crate::sim::faults::Fault)>,
 }
 
 impl Default for Sim {
@@ -50,6 +52,7 @@ impl Default for Sim {
             mechanism_stiffness_n_per_mm: 1000.0,
             lvdt_noise_mv: 0.5,
             seed: 1,
+            faults: Vec::new(),
         }
     }
 }

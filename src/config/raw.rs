@@ -30,6 +30,7 @@ pub struct RawSim {
     pub mechanism_stiffness_n_per_mm: Option<S<f64>>,
     pub lvdt_noise_mv: Option<S<f64>>,
     pub seed: Option<S<i64>>,
+    pub faults: Option<S<Vec<String>>>,
 }
 
 #[derive(Debug, Deserialize)]

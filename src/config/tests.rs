@@ -146,3 +146,16 @@ fn master_heartbeat_settings() {
     let e = bad(|t| t.replace("master_heartbeat_ms = 100", "master_heartbeat_ms = 9000"));
     assert_eq!(e.key, "network.master_heartbeat_ms");
 }
+
+#[test]
+fn sim_faults_from_the_configuration() {
+    let c = parse(&WING_TOML.replace("# faults = [", "faults = ["), "t", None).unwrap();
+    assert_eq!(c.sim.faults.len(), 2);
+    assert_eq!(
+        c.sim.faults[0],
+        (crate::canopen::NodeId::new(2).unwrap(), crate::sim::faults::Fault::DropSdoReplies(3))
+    );
+    let e = bad(|t| t.replace("# faults = [\"2:drop-sdo:3\"", "faults = [\"2:explode\""));
+    assert_eq!(e.key, "sim.faults");
+    assert!(e.message.contains("unknown fault"), "{e}");
+}

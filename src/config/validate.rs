@@ -144,6 +144,14 @@ impl Validator<'_> {
                 Some(v) => self.int_in(v, "sim.seed", 0, i64::MAX, "")? as u64,
                 None => d.seed,
             },
+            faults: match &s.faults {
+                None => Vec::new(),
+                Some(list) => list
+                    .get_ref()
+                    .iter()
+                    .map(|f| crate::sim::faults::Fault::parse_for_node(f).map_err(|e| self.err(list, "sim.faults", e)))
+                    .collect::<R<Vec<_>>>()?,
+            },
         })
     }
 

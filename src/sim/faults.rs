@@ -46,6 +46,14 @@ pub struct FaultState {
 }
 
 impl Fault {
+    /// Parses `NODE:FAULT`, e.g. `2:drop-sdo:3` (the `--fault` flag and `sim.faults`).
+    pub fn parse_for_node(s: &str) -> Result<(crate::canopen::NodeId, Fault), String> {
+        let (node, fault) =
+            s.split_once(':').ok_or_else(|| format!("fault {s:?}: expected NODE:FAULT, e.g. 2:drop-sdo:3"))?;
+        let node: crate::canopen::NodeId = node.parse().map_err(|e: String| format!("fault {s:?}: {e}"))?;
+        Ok((node, Fault::parse(fault)?))
+    }
+
     /// Parses the CLI form: `drop-sdo:N`, `delay-sdo:MS`, `abort:INDEX:SUB:CODE` or
     /// `abort:CODE`, `no-heartbeat`, `emcy:CODE`, `jam`.
     pub fn parse(s: &str) -> Result<Fault, String> {

@@ -56,7 +56,12 @@ pub fn spawn(
     nodes: &[NodeId],
 ) -> (SimHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
     let now = Instant::now().into_std();
-    let sims: Vec<SimNode> = nodes.iter().map(|&n| SimNode::new(n, config, Arc::clone(&od), now)).collect();
+    let mut sims: Vec<SimNode> = nodes.iter().map(|&n| SimNode::new(n, config, Arc::clone(&od), now)).collect();
+    for (node, fault) in &config.sim.faults {
+        if let Some(s) = sims.iter_mut().find(|s| s.node() == *node) {
+            s.inject(fault.clone(), now);
+        }
+    }
     let (tx, rx) = mpsc::unbounded_channel();
     (SimHandle { tx }, tokio::spawn(run(port, sims, rx)))
 }
