@@ -86,6 +86,10 @@ async fn endpoints_and_refusals() {
     assert_eq!(code, StatusCode::OK);
     let (code, _) = call(&app, "GET", "/api/nothing", None, None).await;
     assert_eq!(code, StatusCode::NOT_FOUND);
+    let res = app.clone().oneshot(Request::builder().uri("/").body(Body::empty()).unwrap()).await.unwrap();
+    assert_eq!(res.status(), StatusCode::OK);
+    let page = String::from_utf8(res.into_body().collect().await.unwrap().to_bytes().to_vec()).unwrap();
+    assert!(page.contains("E-STOP") && page.contains("/api/status"), "the operator page");
 }
 
 #[tokio::test(start_paused = true)]

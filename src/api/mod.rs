@@ -77,6 +77,14 @@ async fn done(sup: &SupervisorHandle, c: Command) -> Reply {
     Ok(Json(json!({ "ok": true, "mode": sup.status().mode })))
 }
 
+/// The operator page (the paper's GUI, Fig. 16): E-stop, modes, flight cases, the four
+/// displacements and their plots, all through this same API.
+pub const OPERATOR_PAGE: &str = include_str!("operator.html");
+
+async fn operator_page() -> axum::response::Html<&'static str> {
+    axum::response::Html(OPERATOR_PAGE)
+}
+
 async fn status(State(s): State<ApiState>) -> Json<crate::daemon::status::Status> {
     Json(s.sup.status())
 }
@@ -114,7 +122,8 @@ async fn authorize(
     req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
-    let open = req.method() == Method::GET && req.uri().path() == "/api/status";
+    // The page itself is static; every request it makes carries the token.
+    let open = req.method() == Method::GET && matches!(req.uri().path(), "/api/status" | "/");
     if let (Some(token), false) = (&s.token, open) {
         let given = headers.get("authorization").and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
         if given != Some(token.as_str()) {
@@ -130,6 +139,7 @@ async fn not_found() -> ApiError {
 
 pub fn router(state: ApiState) -> Router {
     Router::new()
+        .route("/", get(operator_page))
         .route("/api/status", get(status))
         .route("/api/flight-cases", get(flight_cases))
         .route("/api/flight-case", post(flight_case))

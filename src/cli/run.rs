@@ -50,6 +50,7 @@ pub async fn serve(
     let listener = tokio::net::TcpListener::bind(listen).await.with_context(|| format!("listening on {listen}"))?;
     let addr = listener.local_addr()?;
     println!("control API on http://{addr}/api/status");
+    println!("operator page on http://{addr}/");
     let app = api::router(ApiState { sup: sup.clone(), token });
     axum::serve(listener, app).with_graceful_shutdown(stop).await.context("serving the API")?;
     if let Some(c) = sup.shutdown().await {
