@@ -310,7 +310,12 @@ impl Supervisor {
         setpoints::check(&self.config, &dy).map_err(|e| Refusal::BadRequest(e.to_string()))?;
         self.desired = Some(dy);
         self.trim = [0.0; 4];
-        self.with_status(|s| s.drives.iter_mut().for_each(|d| d.trim_at_limit = false));
+        self.with_status(|s| {
+            s.drives.iter_mut().for_each(|d| {
+                d.trim_mm = 0.0;
+                d.trim_at_limit = false;
+            })
+        });
         self.send_targets(dy).await
     }
 
