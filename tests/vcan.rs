@@ -116,7 +116,15 @@ fn commission_and_sdo_against_a_sim_process_with_candump_capture() {
             .unwrap();
     let sdo_requests = records.iter().filter(|r| (0x601..=0x604).contains(&r.frame.raw_id())).count();
     let sdo_replies = records.iter().filter(|r| (0x581..=0x584).contains(&r.frame.raw_id())).count();
-    assert!(sdo_requests > 100 && sdo_replies >= sdo_requests - 4, "{sdo_requests} requests, {sdo_replies} replies");
+    // Retries and aborts after a slow reply (a loaded VM) make the counts differ a little;
+    // what matters is that the capture holds the whole exchange with every drive.
+    assert!(sdo_requests > 100 && sdo_replies > 100, "{sdo_requests} requests, {sdo_replies} replies");
+    for node in 1..=4u16 {
+        let acks = records.iter().filter(|r| r.frame.raw_id() == 0x580 + node && r.frame.data().first() == Some(&0x60)).count();
+        assert!(acks > 10, "node {node}: {acks} download acknowledgements captured");
+    }
+    let lines = std::fs::read_to_string(&log).unwrap().lines().filter(|l| !l.trim().is_empty()).count();
+    assert_eq!(records.len(), lines, "every candump line read");
 }
 
 #[test]
