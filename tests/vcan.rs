@@ -69,6 +69,24 @@ fn http(addr: &str, method: &str, path: &str, body: Option<&str>) -> (u16, serde
     (code, serde_json::from_str(json).unwrap_or(serde_json::Value::Null))
 }
 
+/// Starts `morphd run` on the lane's interface; returns it and its API address.
+fn start_run(extra: &[&str], dir: &Path) -> (Proc, String) {
+    let bus = iface();
+    let mut args = vec!["run", "--bus", bus.as_str(), "--listen", "127.0.0.1:0"];
+    args.extend_from_slice(extra);
+    let mut run = spawn(exe(), &args, dir);
+    let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
+    let addr = loop {
+        let line = lines.next().expect("run printed its API address").unwrap();
+        if let Some(rest) = line.strip_prefix("control API on http://") {
+            break rest.trim_end_matches("/api/status").to_string();
+        }
+    };
+    // Keep reading, so the daemon never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines {});
+    (run, addr)
+}
+
 fn wait_json(addr: &str, secs: u64, cond: impl Fn(&serde_json::Value) -> bool) -> serde_json::Value {
     let t0 = Instant::now();
     loop {
@@ -120,7 +138,10 @@ fn commission_and_sdo_against_a_sim_process_with_candump_capture() {
     // what matters is that the capture holds the whole exchange with every drive.
     assert!(sdo_requests > 100 && sdo_replies > 100, "{sdo_requests} requests, {sdo_replies} replies");
     for node in 1..=4u16 {
-        let acks = records.iter().filter(|r| r.frame.raw_id() == 0x580 + node && r.frame.data().first() == Some(&0x60)).count();
+        let acks = records
+            .iter()
+            .filter(|r| r.frame.raw_id() == 0x580 + node && r.frame.data().first() == Some(&0x60))
+            .count();
         assert!(acks > 10, "node {node}: {acks} download acknowledgements captured");
     }
     let lines = std::fs::read_to_string(&log).unwrap().lines().filter(|l| !l.trim().is_empty()).count();
@@ -132,19 +153,7 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     let dir = tempfile::tempdir().unwrap();
     let record = dir.path().join("rec");
     let sim = sim("1,2,3,4", dir.path());
-    let mut run = spawn(
-        exe(),
-        &["run", "--bus", &iface(), "--listen", "127.0.0.1:0", "--record", record.to_str().unwrap()],
-        dir.path(),
-    );
-    let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
-    let addr = loop {
-        let line = lines.next().expect("run printed its API address").unwrap();
-        if let Some(rest) = line.strip_prefix("control API on http://") {
-            break rest.trim_end_matches("/api/status").to_string();
-        }
-    };
-    std::thread::spawn(move || for _ in lines {});
+    let (mut run, addr) = start_run(&["--record", record.to_str().unwrap()], dir.path());
     assert_eq!(http(&addr, "POST", "/api/mode", Some(r#"{"mode": "flight_case"}"#)).0, 200);
     assert_eq!(http(&addr, "POST", "/api/flight-case", Some(r#"{"id": 19}"#)).0, 200);
     let (_, table) = http(&addr, "GET", "/api/flight-cases", None);
@@ -233,15 +242,7 @@ fn read_value(node: u8, index: &str, sub: &str) -> u64 {
 fn the_drives_stop_by_themselves_when_the_daemon_is_killed() {
     let dir = tempfile::tempdir().unwrap();
     let _sim = sim("1,2,3,4", dir.path());
-    let mut run = spawn(exe(), &["run", "--bus", &iface(), "--listen", "127.0.0.1:0"], dir.path());
-    let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
-    let addr = loop {
-        let line = lines.next().expect("run printed its API address").unwrap();
-        if let Some(rest) = line.strip_prefix("control API on http://") {
-            break rest.trim_end_matches("/api/status").to_string();
-        }
-    };
-    std::thread::spawn(move || for _ in lines {});
+    let (mut run, addr) = start_run(&[], dir.path());
     assert_eq!(http(&addr, "POST", "/api/setpoint", Some(r#"{"dy_mm": [1.0, 1.0, 1.0, 1.0]}"#)).0, 200);
     std::thread::sleep(Duration::from_millis(500));
     signal(&run, "KILL");
