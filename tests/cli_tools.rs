@@ -136,3 +136,14 @@ fn sim_refuses_the_in_process_bus() {
     let o = morphd(&["sim", "--bus", "vcan0", "--fault", "2:explode"]);
     assert!(err(&o).contains("unknown fault"), "{}", err(&o));
 }
+
+#[test]
+fn sdo_block_transfer_from_the_command_line() {
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "2", "--block", "read", "0x1008", "0"]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(out(&o).contains("= EPOS2 (VISIBLE_STRING, block transfer)"), "{}", out(&o));
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "2", "--block", "write", "0x60F6", "1", "u16", "359"]);
+    assert!(o.status.success(), "{}", err(&o));
+    let o = morphd(&["sdo", "--bus", "mem", "--node", "2", "--block", "write", "0x6041", "0", "u16", "1"]);
+    assert!(err(&o).contains("0x06010002"), "{}", err(&o));
+}

@@ -62,6 +62,19 @@ impl BusHandle {
         }
     }
 
+    /// Raw SDO block upload (CRC checked).
+    pub async fn upload_block(&self, node: NodeId, object: ObjectIndex) -> Result<Vec<u8>, RequestError> {
+        match self.sdo(node, SdoRequest::BlockUpload(object)).await? {
+            SdoReply::Uploaded(data) => Ok(data),
+            SdoReply::Downloaded => unreachable!("an upload completes with data"),
+        }
+    }
+
+    /// Raw SDO block download (CRC checked).
+    pub async fn download_block(&self, node: NodeId, object: ObjectIndex, data: Vec<u8>) -> Result<(), RequestError> {
+        self.sdo(node, SdoRequest::BlockDownload(object, data)).await.map(|_| ())
+    }
+
     /// Raw SDO download.
     pub async fn download(&self, node: NodeId, object: ObjectIndex, data: Vec<u8>) -> Result<(), RequestError> {
         self.sdo(node, SdoRequest::Download(object, data)).await.map(|_| ())

@@ -19,6 +19,9 @@ pub struct SdoArgs {
     /// Node id of the drive, 1..=127.
     #[arg(long, value_parser = parse_node)]
     pub node: NodeId,
+    /// Use SDO block transfer (CRC-checked; for large objects).
+    #[arg(long)]
+    pub block: bool,
     #[command(subcommand)]
     pub op: SdoOp,
 }
@@ -76,13 +79,21 @@ pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {
                     (None, None) => None,
                 };
                 let label = entry.map(|e| format!("{at} {}", e.name)).unwrap_or_else(|| at.to_string());
-                match t {
-                    Some(t) => {
+                let raw = if args.block { Some(h.upload_block(node, at).await?) } else { None };
+                match (t, raw) {
+                    (Some(t), Some(raw)) => {
+                        let v = Value::from_bytes(t, &raw).with_context(|| format!("node {node} {label}"))?;
+                        println!("node {node} {label} = {} ({t}, block transfer)", show(&v));
+                    }
+                    (Some(t), None) => {
                         let v = h.read(node, at, t).await?;
                         println!("node {node} {label} = {} ({t})", show(&v));
                     }
-                    None => {
-                        let raw = h.upload(node, at).await?;
+                    (None, raw) => {
+                        let raw = match raw {
+                            Some(r) => r,
+                            None => h.upload(node, at).await?,
+                        };
                         println!(
                             "node {node} {label} = {} (raw bytes; not in the EDS and no TYPE given)",
                             Value::Bytes(raw)
@@ -96,10 +107,18 @@ pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {
                 let v = t.parse_value(value).with_context(|| format!("VALUE {value:?} as {t}"))?;
                 match od.entry(at) {
                     Some(e) if e.data_type != t => bail!("{at} {} is {} in the EDS, not {t}", e.name, e.data_type),
+                    Some(e) if args.block => {
+                        e.check(&v).with_context(|| format!("node {node}: refused before sending"))?;
+                        h.download_block(node, at, v.to_bytes(t)?).await?
+                    }
                     Some(e) => h.write_entry(node, e, &v).await?,
                     None => {
                         eprintln!("note: {at} is not in the EDS: only its type ({t}) was checked");
-                        h.write(node, at, &v, t).await?;
+                        if args.block {
+                            h.download_block(node, at, v.to_bytes(t)?).await?;
+                        } else {
+                            h.write(node, at, &v, t).await?;
+                        }
                     }
                 }
                 println!("node {node} {at} <- {} ok", show(&v));

@@ -328,9 +328,9 @@ impl SimNode {
             }
         }
         let mut server = std::mem::take(&mut self.server);
-        let reply = server.handle(data, self);
+        let replies = server.handle(data, self);
         self.server = server;
-        if let Some(reply) = reply {
+        for reply in replies {
             self.push_sdo_reply(reply);
         }
     }

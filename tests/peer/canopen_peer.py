@@ -42,6 +42,16 @@ def main():
         if node.sdo[0x60F6][1].raw != 359:
             sys.exit("FAIL write/read 0x60F6:01")
         print("ok   write and read back 0x60F6:01 = 359")
+        with node.sdo.open(0x1008, 0, "rb", block_transfer=True) as f:
+            got = f.read()
+        if got != b"EPOS2":
+            sys.exit(f"FAIL block upload of 0x1008: {got!r}")
+        print("ok   block upload (CRC) of 0x1008: b'EPOS2'")
+        with node.sdo.open(0x60F6, 2, "wb", size=2, block_transfer=True) as f:
+            f.write((658).to_bytes(2, "little"))
+        if node.sdo[0x60F6][2].raw != 658:
+            sys.exit("FAIL block download of 0x60F6:02")
+        print("ok   block download (CRC) of 0x60F6:02 = 658")
         expect_abort("value too high 0x60F9:01 = 65355", 0x06090031, lambda: setattr(node.sdo[0x60F9][1], "raw", 65355))
         expect_abort("no object 0x5000", 0x06020000, lambda: node.sdo.upload(0x5000, 0))
         expect_abort("no sub-index 0x60F6:09", 0x06090011, lambda: node.sdo.upload(0x60F6, 9))

@@ -11,6 +11,7 @@ impl AbortCode {
     pub const TIMEOUT: AbortCode = AbortCode(0x0504_0000);
     pub const BAD_COMMAND: AbortCode = AbortCode(0x0504_0001);
     pub const INVALID_BLOCK_SIZE: AbortCode = AbortCode(0x0504_0002);
+    pub const CRC_ERROR: AbortCode = AbortCode(0x0504_0004);
     pub const OUT_OF_MEMORY: AbortCode = AbortCode(0x0504_0005);
     pub const UNSUPPORTED_ACCESS: AbortCode = AbortCode(0x0601_0000);
     pub const READ_OF_WRITE_ONLY: AbortCode = AbortCode(0x0601_0001);

@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use super::AbortCode;
-use super::wire::{self, CS_1, CS_2, CS_3, CS_ABORT, CS_MASK, CS_SEGMENT_DATA, Payload, TOGGLE};
+use super::wire::{self, CS_1, CS_2, CS_3, CS_ABORT, CS_MASK, CS_SEGMENT_DATA, Payload, TOGGLE, block};
 use crate::canopen::frame::Frame;
 use crate::canopen::{NodeId, ObjectIndex, cob};
 
@@ -35,12 +35,19 @@ pub struct RequestId(pub u64);
 pub enum SdoRequest {
     Upload(ObjectIndex),
     Download(ObjectIndex, Vec<u8>),
+    /// Block upload (CRC checked): for large objects.
+    BlockUpload(ObjectIndex),
+    /// Block download (CRC checked).
+    BlockDownload(ObjectIndex, Vec<u8>),
 }
 
 impl SdoRequest {
     pub fn object(&self) -> ObjectIndex {
         match self {
-            SdoRequest::Upload(o) | SdoRequest::Download(o, _) => *o,
+            SdoRequest::Upload(o)
+            | SdoRequest::Download(o, _)
+            | SdoRequest::BlockUpload(o)
+            | SdoRequest::BlockDownload(o, _) => *o,
         }
     }
 }
@@ -96,6 +103,21 @@ enum State {
         toggle: bool,
         sent: usize,
     },
+    BlockDownloadInitiate,
+    /// A sub-block is out; waiting for its acknowledgement. `acked`: bytes confirmed.
+    BlockDownloadSub {
+        acked: usize,
+        sent: usize,
+    },
+    BlockDownloadEnd,
+    BlockUploadInitiate,
+    BlockUploadSub {
+        buf: Vec<u8>,
+        next_seq: u8,
+        size: Option<usize>,
+        crc: bool,
+        last_seen: bool,
+    },
 }
 
 #[derive(Debug)]
@@ -123,6 +145,9 @@ enum Step {
     /// Not ours (a stale reply to an earlier request): ignore it.
     Ignore,
     Send(Payload),
+    SendMany(Vec<Payload>),
+    /// Send a last frame (a block upload's end response), then finish.
+    SendAndFinish(Payload, Result<SdoReply, SdoError>),
     Finish(Result<SdoReply, SdoError>),
     /// We abort with this code, and the transfer fails.
     Fail(AbortCode, String),
@@ -187,6 +212,10 @@ impl SdoClient {
             SdoRequest::Download(o, data) => {
                 (State::DownloadInitiate { expedited: false }, wire::download_initiate_segmented(*o, data.len() as u32))
             }
+            SdoRequest::BlockDownload(o, data) => {
+                (State::BlockDownloadInitiate, block::download_initiate(*o, data.len() as u32))
+            }
+            SdoRequest::BlockUpload(o) => (State::BlockUploadInitiate, block::upload_initiate(*o, block::MAX_BLKSIZE)),
         };
         self.send(first);
         self.active = Some(Active { id, request, state, deadline: now + self.config.timeout, attempt });
@@ -222,7 +251,17 @@ impl SdoClient {
                     a.deadline = now + self.config.timeout;
                 }
             }
+            Step::SendMany(ps) => {
+                ps.into_iter().for_each(|p| self.send(p));
+                if let Some(a) = self.active.as_mut() {
+                    a.deadline = now + self.config.timeout;
+                }
+            }
             Step::Finish(r) => self.finish(r, now),
+            Step::SendAndFinish(p, r) => {
+                self.send(p);
+                self.finish(r, now);
+            }
             Step::Fail(code, detail) => {
                 let object = self.active.as_ref().expect("active").request.object();
                 self.send(wire::abort(object, code));
@@ -240,7 +279,8 @@ impl SdoClient {
         let object = a.request.object();
         self.send(wire::abort(object, AbortCode::TIMEOUT));
         let a = self.active.take().expect("active");
-        if matches!(a.request, SdoRequest::Upload(_)) && a.attempt <= self.config.upload_retries {
+        let idempotent = matches!(a.request, SdoRequest::Upload(_) | SdoRequest::BlockUpload(_));
+        if idempotent && a.attempt <= self.config.upload_retries {
             self.begin(a.id, a.request, a.attempt + 1, now);
             return;
         }
@@ -253,6 +293,16 @@ impl SdoClient {
 /// The transition for one 8-byte server frame.
 fn step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> Step {
     let object = a.request.object();
+    if matches!(
+        a.state,
+        State::BlockUploadSub { .. }
+            | State::BlockDownloadInitiate
+            | State::BlockDownloadSub { .. }
+            | State::BlockDownloadEnd
+            | State::BlockUploadInitiate
+    ) {
+        return block_step(node, config, a, p);
+    }
     let cs = p[0] & CS_MASK;
     let initiate_kind = matches!(cs, CS_2 | CS_3 | CS_ABORT);
     if initiate_kind && wire::object_of(p) != object {
@@ -351,6 +401,159 @@ fn step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> Step {
             CS_3 => Step::Ignore, // a duplicate initiate response
             _ => Step::Fail(AbortCode::BAD_COMMAND, format!("unexpected command 0x{:02X} during a download", p[0])),
         },
+        _ => unreachable!("block states are handled by block_step"),
+    }
+}
+
+/// The frames of one download sub-block from byte `from`, at most `blksize` segments.
+fn download_sub_block(data: &[u8], from: usize, blksize: u8) -> (Vec<Payload>, usize) {
+    let mut frames = Vec::new();
+    let mut at = from;
+    for seq in 1..=blksize {
+        let end = (at + 7).min(data.len());
+        let last = end == data.len();
+        frames.push(block::segment(seq, last, &data[at..end]));
+        at = end;
+        if last {
+            break;
+        }
+    }
+    (frames, at)
+}
+
+/// Block transfer transitions. Sub-block segments carry no command specifier, so in
+/// those states every frame but an abort (byte 0 = 0x80, sequence 0) is a segment.
+fn block_step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> Step {
+    let object = a.request.object();
+    if p[0] == CS_ABORT {
+        if wire::object_of(p) != object {
+            return Step::Ignore;
+        }
+        return Step::Finish(Err(SdoError::Aborted { node, object, code: wire::abort_code(p) }));
+    }
+    let data: &[u8] = match &a.request {
+        SdoRequest::BlockDownload(_, d) => d,
+        _ => &[],
+    };
+    match &mut a.state {
+        State::BlockDownloadInitiate => {
+            if p[0] & 0xE3 != block::CS_5 || wire::object_of(p) != object {
+                return Step::Ignore;
+            }
+            let blksize = p[4];
+            if blksize == 0 || blksize > block::MAX_BLKSIZE {
+                return Step::Fail(
+                    AbortCode::INVALID_BLOCK_SIZE,
+                    format!("the server asks for sub-blocks of {blksize} segments (1..127)"),
+                );
+            }
+            let (frames, sent) = download_sub_block(data, 0, blksize);
+            a.state = State::BlockDownloadSub { acked: 0, sent };
+            Step::SendMany(frames)
+        }
+        State::BlockDownloadSub { acked, sent } => {
+            if p[0] != block::CS_5 | 0x02 {
+                return Step::Fail(
+                    AbortCode::BAD_COMMAND,
+                    format!("unexpected command 0x{:02X} during a block download", p[0]),
+                );
+            }
+            let (ackseq, blksize) = (usize::from(p[1]), p[2]);
+            let confirmed = (*acked + 7 * ackseq).min(*sent);
+            if confirmed == data.len() && *sent == data.len() {
+                let (_, unused) = block::layout(data.len());
+                a.state = State::BlockDownloadEnd;
+                return Step::Send(block::end(unused, block::crc16(data)));
+            }
+            if blksize == 0 || blksize > block::MAX_BLKSIZE {
+                return Step::Fail(
+                    AbortCode::INVALID_BLOCK_SIZE,
+                    format!("the server asks for sub-blocks of {blksize} segments (1..127)"),
+                );
+            }
+            // Resend from the first segment the server did not confirm.
+            let (frames, next) = download_sub_block(data, confirmed, blksize);
+            *acked = confirmed;
+            *sent = next;
+            Step::SendMany(frames)
+        }
+        State::BlockDownloadEnd => {
+            if p[0] & 0xE3 == block::CS_5 | 0x01 {
+                Step::Finish(Ok(SdoReply::Downloaded))
+            } else {
+                Step::Fail(AbortCode::BAD_COMMAND, format!("unexpected command 0x{:02X} ending a block download", p[0]))
+            }
+        }
+        State::BlockUploadInitiate => {
+            if p[0] & 0xE1 != block::CS_6 || wire::object_of(p) != object {
+                return Step::Ignore;
+            }
+            let crc = p[0] & 0x04 != 0;
+            let size = (p[0] & 0x02 != 0).then(|| u32::from_le_bytes([p[4], p[5], p[6], p[7]]) as usize);
+            if let Some(s) = size.filter(|&s| s > config.max_upload) {
+                return Step::Fail(
+                    AbortCode::OUT_OF_MEMORY,
+                    format!("the server announces {s} bytes, more than the {} accepted", config.max_upload),
+                );
+            }
+            a.state = State::BlockUploadSub {
+                buf: Vec::with_capacity(size.unwrap_or(0)),
+                next_seq: 1,
+                size,
+                crc,
+                last_seen: false,
+            };
+            Step::Send(block::upload_start())
+        }
+        State::BlockUploadSub { buf, next_seq, size, crc, last_seen } => {
+            if *last_seen {
+                // The end frame: unused bytes of the last segment, and the CRC.
+                if p[0] & 0xE3 != block::CS_6 | 0x01 {
+                    return Step::Fail(
+                        AbortCode::BAD_COMMAND,
+                        format!("unexpected command 0x{:02X} ending a block upload", p[0]),
+                    );
+                }
+                let unused = usize::from((p[0] >> 2) & 0x07);
+                let keep = buf.len().saturating_sub(unused);
+                buf.truncate(keep);
+                if *crc && block::crc16(buf) != u16::from_le_bytes([p[1], p[2]]) {
+                    return Step::Fail(AbortCode::CRC_ERROR, "the block upload's CRC does not match its data".into());
+                }
+                if let Some(s) = *size
+                    && s != buf.len()
+                {
+                    return Step::Fail(
+                        AbortCode::LENGTH_MISMATCH,
+                        format!("the server announced {s} bytes and sent {}", buf.len()),
+                    );
+                }
+                let out = std::mem::take(buf);
+                return Step::SendAndFinish(block::end_response(), Ok(SdoReply::Uploaded(out)));
+            }
+            let seq = p[0] & 0x7F;
+            let last = p[0] & 0x80 != 0;
+            if seq == *next_seq {
+                buf.extend_from_slice(&p[1..8]);
+                if buf.len() > config.max_upload + 7 {
+                    return Step::Fail(
+                        AbortCode::OUT_OF_MEMORY,
+                        format!("the upload exceeds {} bytes", config.max_upload),
+                    );
+                }
+                *next_seq += 1;
+            }
+            if last && seq == *next_seq - 1 {
+                *last_seen = true;
+            }
+            if last || seq == block::MAX_BLKSIZE {
+                let ackseq = *next_seq - 1;
+                *next_seq = 1;
+                return Step::Send(block::ack(ackseq, block::MAX_BLKSIZE));
+            }
+            Step::Ignore
+        }
+        _ => unreachable!("block_step is called in block states only"),
     }
 }
 

@@ -3,7 +3,7 @@
 //! standard abort codes. Used by the simulated drive.
 
 use super::AbortCode;
-use super::wire::{self, CS_1, CS_2, CS_3, CS_ABORT, CS_MASK, CS_SEGMENT_DATA, Payload, TOGGLE};
+use super::wire::{self, CS_1, CS_2, CS_3, CS_ABORT, CS_MASK, CS_SEGMENT_DATA, Payload, TOGGLE, block};
 use crate::canopen::ObjectIndex;
 
 /// What the server needs from a dictionary. Errors are the abort code to answer with.
@@ -33,6 +33,50 @@ enum State {
         pos: usize,
         toggle: bool,
     },
+    /// Block download: taking segments (`last_seen`: the last one came; the end is next).
+    BlockDownload {
+        at: ObjectIndex,
+        size: Option<usize>,
+        buf: Vec<u8>,
+        next_seq: u8,
+        crc: bool,
+        last_seen: bool,
+    },
+    /// Block upload initiated; waiting for the client's start.
+    BlockUploadReady {
+        at: ObjectIndex,
+        data: Vec<u8>,
+        blksize: u8,
+        crc: bool,
+    },
+    /// A sub-block from byte `from` up to `sent` is out; waiting for its acknowledgement.
+    BlockUploadSub {
+        at: ObjectIndex,
+        data: Vec<u8>,
+        from: usize,
+        sent: usize,
+        crc: bool,
+    },
+    /// The end is out; waiting for the client's end response.
+    BlockUploadEnd,
+}
+
+/// The block size this server asks for.
+const BLKSIZE: u8 = block::MAX_BLKSIZE;
+
+fn upload_sub_block(data: &[u8], from: usize, blksize: u8) -> (Vec<Payload>, usize) {
+    let mut frames = Vec::new();
+    let mut at = from;
+    for seq in 1..=blksize {
+        let end = (at + 7).min(data.len());
+        let last = end == data.len();
+        frames.push(block::segment(seq, last, &data[at..end]));
+        at = end;
+        if last {
+            break;
+        }
+    }
+    (frames, at)
 }
 
 /// One SDO server channel.
@@ -51,8 +95,142 @@ impl SdoServer {
         self.state = State::Idle;
     }
 
-    /// Handles one request frame; returns the response, if any (none to a client abort).
-    pub fn handle(&mut self, data: &[u8], access: &mut impl ObjectAccess) -> Option<Payload> {
+    /// Handles one request frame; returns the responses (none to a client abort, several
+    /// for a block upload's sub-block).
+    pub fn handle(&mut self, data: &[u8], access: &mut impl ObjectAccess) -> Vec<Payload> {
+        if data.len() == 8 {
+            let p = pad(data);
+            if let Some(replies) = self.block(&p, access) {
+                return replies;
+            }
+        }
+        self.handle_one(data, access).into_iter().collect()
+    }
+
+    /// Block transfer: `None` when the frame is not part of one.
+    fn block(&mut self, p: &Payload, access: &mut impl ObjectAccess) -> Option<Vec<Payload>> {
+        let state = std::mem::take(&mut self.state);
+        let in_block = matches!(
+            state,
+            State::BlockDownload { .. }
+                | State::BlockUploadReady { .. }
+                | State::BlockUploadSub { .. }
+                | State::BlockUploadEnd
+        );
+        if p[0] == CS_ABORT && in_block {
+            return Some(Vec::new());
+        }
+        let abort = |at, code| Some(vec![wire::abort(at, code)]);
+        match state {
+            State::BlockDownload { at, size, mut buf, mut next_seq, crc, last_seen: false } => {
+                let seq = p[0] & 0x7F;
+                let last = p[0] & 0x80 != 0;
+                if seq == next_seq {
+                    buf.extend_from_slice(&p[1..8]);
+                    next_seq += 1;
+                }
+                let last_seen = last && seq == next_seq - 1;
+                let mut replies = Vec::new();
+                // The sub-block ends at its last segment or the block size, in sequence or
+                // not: the acknowledgement names the last good one, the client resends after.
+                if last || seq == BLKSIZE {
+                    replies.push(block::ack(next_seq - 1, BLKSIZE));
+                    next_seq = 1;
+                }
+                self.state = State::BlockDownload { at, size, buf, next_seq, crc, last_seen };
+                Some(replies)
+            }
+            State::BlockDownload { at, size, mut buf, crc, last_seen: true, .. } => {
+                if p[0] & 0xE3 != block::CS_6 | 0x01 {
+                    return abort(at, AbortCode::BAD_COMMAND);
+                }
+                let unused = usize::from((p[0] >> 2) & 0x07);
+                let keep = buf.len().saturating_sub(unused);
+                buf.truncate(keep);
+                if crc && block::crc16(&buf) != u16::from_le_bytes([p[1], p[2]]) {
+                    return abort(at, AbortCode::CRC_ERROR);
+                }
+                if size.is_some_and(|s| s != buf.len()) {
+                    return abort(at, AbortCode::LENGTH_MISMATCH);
+                }
+                Some(vec![match access.write(at, &buf) {
+                    Ok(()) => block::end_response(),
+                    Err(code) => wire::abort(at, code),
+                }])
+            }
+            State::BlockUploadReady { at, data, blksize, crc } => {
+                if p[0] != block::CS_5 | 0x03 {
+                    return abort(at, AbortCode::BAD_COMMAND);
+                }
+                let (frames, sent) = upload_sub_block(&data, 0, blksize);
+                self.state = State::BlockUploadSub { at, data, from: 0, sent, crc };
+                Some(frames)
+            }
+            State::BlockUploadSub { at, data, from, sent, crc } => {
+                if p[0] != block::CS_5 | 0x02 {
+                    return abort(at, AbortCode::BAD_COMMAND);
+                }
+                let (ackseq, blksize) = (usize::from(p[1]), p[2]);
+                let confirmed = (from + 7 * ackseq).min(sent);
+                if confirmed == data.len() {
+                    let (_, unused) = block::layout(data.len());
+                    let c = if crc { block::crc16(&data) } else { 0 };
+                    self.state = State::BlockUploadEnd;
+                    return Some(vec![block::end(unused, c)]);
+                }
+                if blksize == 0 || blksize > block::MAX_BLKSIZE {
+                    return abort(at, AbortCode::INVALID_BLOCK_SIZE);
+                }
+                let (frames, next) = upload_sub_block(&data, confirmed, blksize);
+                self.state = State::BlockUploadSub { at, data, from: confirmed, sent: next, crc };
+                Some(frames)
+            }
+            State::BlockUploadEnd => {
+                // The client's end response closes the transfer; nothing is answered.
+                if p[0] & 0xE3 == block::CS_5 | 0x01 {
+                    Some(Vec::new())
+                } else {
+                    abort(ObjectIndex::new(0, 0), AbortCode::BAD_COMMAND)
+                }
+            }
+            // Initiates, from idle or over an unfinished expedited/segmented transfer.
+            other => {
+                let at = wire::object_of(p);
+                match p[0] & 0xE0 {
+                    block::CS_6 if p[0] & 0x01 == 0 => {
+                        if let Err(code) = access.check_writable(at) {
+                            return abort(at, code);
+                        }
+                        let size = (p[0] & 0x02 != 0).then(|| u32::from_le_bytes([p[4], p[5], p[6], p[7]]) as usize);
+                        let crc = p[0] & 0x04 != 0;
+                        self.state =
+                            State::BlockDownload { at, size, buf: Vec::new(), next_seq: 1, crc, last_seen: false };
+                        Some(vec![block::download_initiate_response(at, BLKSIZE)])
+                    }
+                    block::CS_5 if p[0] & 0x03 == 0 => {
+                        let blksize = p[4];
+                        if blksize == 0 || blksize > block::MAX_BLKSIZE {
+                            return abort(at, AbortCode::INVALID_BLOCK_SIZE);
+                        }
+                        match access.read(at) {
+                            Err(code) => abort(at, code),
+                            Ok(data) => {
+                                let size = data.len() as u32;
+                                self.state = State::BlockUploadReady { at, data, blksize, crc: p[0] & 0x04 != 0 };
+                                Some(vec![block::upload_initiate_response(at, size)])
+                            }
+                        }
+                    }
+                    _ => {
+                        self.state = other;
+                        None
+                    }
+                }
+            }
+        }
+    }
+
+    fn handle_one(&mut self, data: &[u8], access: &mut impl ObjectAccess) -> Option<Payload> {
         if data.len() != 8 {
             let at = if data.len() >= 4 { wire::object_of(&pad(data)) } else { ObjectIndex::new(0, 0) };
             self.state = State::Idle;
@@ -95,11 +273,10 @@ impl SdoServer {
                 Some(reply)
             }
             (_, state) => {
-                // A segment with no transfer open, or a command we do not implement
-                // (block transfer 0xA0/0xC0, reserved 0xE0).
+                // A segment with no transfer open, or a reserved command (0xE0).
                 let at = match &state {
                     State::Download { at, .. } | State::Upload { at, .. } => *at,
-                    State::Idle => ObjectIndex::new(0, 0),
+                    _ => ObjectIndex::new(0, 0),
                 };
                 Some(wire::abort(at, AbortCode::BAD_COMMAND))
             }
@@ -184,7 +361,7 @@ mod tests {
                 return done.result;
             }
             let f = c.poll_transmit().expect("client waits for nothing else");
-            if let Some(r) = server.handle(f.data(), map) {
+            for r in server.handle(f.data(), map) {
                 c.handle_frame(&r, now);
             }
         }
@@ -212,26 +389,110 @@ mod tests {
         assert_eq!(e.abort_code(), AbortCode::NO_OBJECT);
     }
 
+    /// Like `exchange`, but drops the client's `drop_nth` frame (1-based) on the way.
+    fn exchange_lossy(
+        server: &mut SdoServer,
+        map: &mut Map,
+        req: SdoRequest,
+        drop_nth: usize,
+    ) -> Result<SdoReply, crate::canopen::sdo::SdoError> {
+        let now = Instant::now();
+        let mut c = SdoClient::new(NodeId::new(1).unwrap(), SdoConfig::default());
+        c.submit(RequestId(1), req, now);
+        let mut n = 0;
+        for _ in 0..100_000 {
+            if let Some(done) = c.poll_completion() {
+                return done.result;
+            }
+            let Some(f) = c.poll_transmit() else { panic!("the client waits for nothing") };
+            n += 1;
+            if n == drop_nth {
+                continue;
+            }
+            for r in server.handle(f.data(), map) {
+                c.handle_frame(&r, now);
+            }
+        }
+        panic!("no completion");
+    }
+
+    #[test]
+    fn block_transfers_both_ways_with_crc() {
+        let at = ObjectIndex::new(0x1F50, 1);
+        for len in [0usize, 5, 7, 888, 889, 890, 2000] {
+            let data: Vec<u8> = (0..len).map(|i| (i * 7 + 3) as u8).collect();
+            let mut map = Map::default();
+            map.0.insert(at, vec![]);
+            let mut s = SdoServer::new();
+            assert_eq!(
+                exchange(&mut s, &mut map, SdoRequest::BlockDownload(at, data.clone())),
+                Ok(SdoReply::Downloaded),
+                "{len}"
+            );
+            assert_eq!(map.0[&at], data, "{len} bytes downloaded");
+            assert_eq!(
+                exchange(&mut s, &mut map, SdoRequest::BlockUpload(at)),
+                Ok(SdoReply::Uploaded(data.clone())),
+                "{len}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_lost_block_segment_is_sent_again() {
+        let at = ObjectIndex::new(0x1F50, 1);
+        let data: Vec<u8> = (0..300u32).map(|i| i as u8).collect();
+        let mut map = Map::default();
+        map.0.insert(at, vec![]);
+        let mut s = SdoServer::new();
+        // Frame 1 is the initiate; frame 6 is the fifth segment of the first sub-block.
+        assert_eq!(
+            exchange_lossy(&mut s, &mut map, SdoRequest::BlockDownload(at, data.clone()), 6),
+            Ok(SdoReply::Downloaded)
+        );
+        assert_eq!(map.0[&at], data);
+    }
+
+    #[test]
+    fn block_errors() {
+        let at = ObjectIndex::new(0x1F50, 1);
+        let mut map = Map::default();
+        map.0.insert(at, b"hello block".to_vec());
+        let mut s = SdoServer::new();
+        let code = |r: Vec<Payload>| wire::abort_code(r.first().expect("a reply"));
+        // A bad CRC at the end of a download.
+        assert_eq!(s.handle(&block::download_initiate(at, 3), &mut map)[0][0] & 0xE0, 0xA0);
+        assert_eq!(s.handle(&block::segment(1, true, b"abc"), &mut map)[0], block::ack(1, BLKSIZE));
+        assert_eq!(code(s.handle(&block::end(4, 0xBEEF), &mut map)), AbortCode::CRC_ERROR);
+        // An invalid block size on an upload initiate.
+        assert_eq!(code(s.handle(&block::upload_initiate(at, 0), &mut map)), AbortCode::INVALID_BLOCK_SIZE);
+        // Unknown object.
+        assert_eq!(
+            code(s.handle(&block::upload_initiate(ObjectIndex::new(0x5000, 0), 10), &mut map)),
+            AbortCode::NO_OBJECT
+        );
+    }
+
     #[test]
     fn protocol_errors_get_their_abort_codes() {
         let at = ObjectIndex::new(0x1008, 0);
         let mut map = Map::default();
         map.0.insert(at, vec![1; 20]);
         let mut s = SdoServer::new();
-        let code = |r: Option<Payload>| wire::abort_code(&r.expect("a reply"));
+        let code = |r: Vec<Payload>| wire::abort_code(r.first().expect("a reply"));
         // A segment with nothing open, an unknown command, a short frame.
         assert_eq!(code(s.handle(&[0x00, 1, 2, 3, 4, 5, 6, 7], &mut map)), AbortCode::BAD_COMMAND);
         assert_eq!(code(s.handle(&[0xE0, 0, 0, 0, 0, 0, 0, 0], &mut map)), AbortCode::BAD_COMMAND);
         assert_eq!(code(s.handle(&[0x40, 0x08, 0x10], &mut map)), AbortCode::BAD_COMMAND);
         // Upload segment with the wrong toggle.
-        assert_eq!(s.handle(&wire::upload_request(at), &mut map).unwrap()[0], 0x41);
+        assert_eq!(s.handle(&wire::upload_request(at), &mut map)[0][0], 0x41);
         assert_eq!(code(s.handle(&wire::upload_segment_request(true), &mut map)), AbortCode::TOGGLE_NOT_ALTERNATED);
         // Download announcing 10 bytes and sending 3.
-        assert_eq!(s.handle(&wire::download_initiate_segmented(at, 10), &mut map).unwrap()[0], 0x60);
+        assert_eq!(s.handle(&wire::download_initiate_segmented(at, 10), &mut map)[0][0], 0x60);
         assert_eq!(code(s.handle(&wire::segment(&[1, 2, 3], false, true), &mut map)), AbortCode::LENGTH_MISMATCH);
         // A client abort is not answered and closes the transfer.
         s.handle(&wire::upload_request(at), &mut map);
-        assert_eq!(s.handle(&wire::abort(at, AbortCode::TIMEOUT), &mut map), None);
+        assert!(s.handle(&wire::abort(at, AbortCode::TIMEOUT), &mut map).is_empty());
         assert_eq!(code(s.handle(&wire::upload_segment_request(false), &mut map)), AbortCode::BAD_COMMAND);
     }
 }

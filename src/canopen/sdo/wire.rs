@@ -99,3 +99,116 @@ pub fn upload_response(at: ObjectIndex, data: &[u8]) -> Payload {
     }
     p
 }
+
+/// Block transfer (CiA 301 section 7.2.4.3.9-16).
+pub mod block {
+    use super::Payload;
+    use crate::canopen::ObjectIndex;
+
+    /// Client: block download (ccs 6). Server: block upload (scs 6).
+    pub const CS_6: u8 = 0xC0;
+    /// Client: block upload (ccs 5). Server: block download (scs 5).
+    pub const CS_5: u8 = 0xA0;
+    /// The largest number of segments in a sub-block.
+    pub const MAX_BLKSIZE: u8 = 127;
+
+    /// CRC-16 of block transfers: polynomial 0x1021, initial value 0 (CRC-16/XMODEM).
+    pub fn crc16(data: &[u8]) -> u16 {
+        let mut crc: u16 = 0;
+        for &b in data {
+            crc ^= u16::from(b) << 8;
+            for _ in 0..8 {
+                crc = if crc & 0x8000 != 0 { (crc << 1) ^ 0x1021 } else { crc << 1 };
+            }
+        }
+        crc
+    }
+
+    fn with_object(cmd: u8, at: ObjectIndex) -> Payload {
+        let mut p = [0u8; 8];
+        p[0] = cmd;
+        p[1..3].copy_from_slice(&at.index.to_le_bytes());
+        p[3] = at.sub;
+        p
+    }
+
+    /// Client initiates a block download of `size` bytes, with CRC.
+    pub fn download_initiate(at: ObjectIndex, size: u32) -> Payload {
+        let mut p = with_object(CS_6 | 0x04 | 0x02, at);
+        p[4..8].copy_from_slice(&size.to_le_bytes());
+        p
+    }
+
+    /// Server accepts a block download: CRC supported, `blksize` segments per sub-block.
+    pub fn download_initiate_response(at: ObjectIndex, blksize: u8) -> Payload {
+        let mut p = with_object(CS_5 | 0x04, at);
+        p[4] = blksize;
+        p
+    }
+
+    /// Client initiates a block upload with CRC, `blksize` segments per sub-block, no
+    /// protocol switch.
+    pub fn upload_initiate(at: ObjectIndex, blksize: u8) -> Payload {
+        let mut p = with_object(CS_5 | 0x04, at);
+        p[4] = blksize;
+        p
+    }
+
+    /// Server answers a block upload initiate: CRC supported, size indicated.
+    pub fn upload_initiate_response(at: ObjectIndex, size: u32) -> Payload {
+        let mut p = with_object(CS_6 | 0x04 | 0x02, at);
+        p[4..8].copy_from_slice(&size.to_le_bytes());
+        p
+    }
+
+    /// Client: start the upload (after the initiate response).
+    pub fn upload_start() -> Payload {
+        [CS_5 | 0x03, 0, 0, 0, 0, 0, 0, 0]
+    }
+
+    /// One segment of a sub-block: sequence number 1..=127, bit 7 on the last of the transfer.
+    pub fn segment(seq: u8, last: bool, data: &[u8]) -> Payload {
+        let mut p = [0u8; 8];
+        p[0] = seq | if last { 0x80 } else { 0 };
+        p[1..1 + data.len()].copy_from_slice(data);
+        p
+    }
+
+    /// The receiver's acknowledgement of a sub-block (either direction: cs/ss 2).
+    pub fn ack(ackseq: u8, blksize: u8) -> Payload {
+        [CS_5 | 0x02, ackseq, blksize, 0, 0, 0, 0, 0]
+    }
+
+    /// The sender's end: how many bytes of the last segment are not data, and the CRC.
+    /// `cs` is CS_6 (client download end) or CS_6 (server upload end): both are 110.
+    pub fn end(unused: u8, crc: u16) -> Payload {
+        let c = crc.to_le_bytes();
+        [CS_6 | (unused << 2) | 0x01, c[0], c[1], 0, 0, 0, 0, 0]
+    }
+
+    /// The receiver's end response.
+    pub fn end_response() -> Payload {
+        [CS_5 | 0x01, 0, 0, 0, 0, 0, 0, 0]
+    }
+
+    /// Segments needed for `len` bytes (at least one) and the unused bytes of the last.
+    pub fn layout(len: usize) -> (usize, u8) {
+        let segments = len.div_ceil(7).max(1);
+        let unused = (segments * 7 - len) as u8;
+        (segments, unused)
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn crc_known_answer_and_layout() {
+            assert_eq!(crc16(b"123456789"), 0x31C3);
+            assert_eq!(crc16(b""), 0);
+            assert_eq!(layout(0), (1, 7));
+            assert_eq!(layout(7), (1, 0));
+            assert_eq!(layout(8), (2, 6));
+        }
+    }
+}

@@ -300,3 +300,28 @@ fn requests_to_one_node_run_in_order() {
     h.reply(frame(0x4F, ObjectIndex::new(0x1001, 0), [0, 0, 0, 0]));
     assert_eq!(h.done().id, b);
 }
+
+#[test]
+fn block_upload_frame_by_frame_and_a_bad_crc() {
+    use crate::canopen::sdo::wire::block;
+    for good in [true, false] {
+        let mut h = H::new(0);
+        h.submit(SdoRequest::BlockUpload(O));
+        assert_eq!(h.sent()[..5], [0xA4, 0x08, 0x10, 0x00, 127], "initiate with CRC, blksize 127");
+        h.reply(block::upload_initiate_response(O, 10));
+        assert_eq!(h.sent()[0], 0xA3, "start");
+        h.reply(block::segment(1, false, b"0123456"));
+        h.nothing_sent();
+        h.reply(block::segment(2, true, b"789"));
+        assert_eq!(h.sent()[..3], [0xA2, 2, 127], "ack of both segments");
+        let crc = if good { block::crc16(b"0123456789") } else { 0x1234 };
+        h.reply(block::end(4, crc));
+        if good {
+            assert_eq!(h.sent()[0], 0xA1, "end response");
+            assert_eq!(h.done().result, Ok(SdoReply::Uploaded(b"0123456789".to_vec())));
+        } else {
+            assert_abort_sent(&mut h, AbortCode::CRC_ERROR);
+            assert_eq!(h.done().result.unwrap_err().abort_code(), AbortCode::CRC_ERROR);
+        }
+    }
+}
