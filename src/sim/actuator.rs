@@ -113,6 +113,18 @@ pub struct Actuator {
     elec_decay: f64,
 }
 
+/// One PI(D) step: `kp e + integral + extra`, saturated at +-limit. `integral` holds the
+/// integral of `ki e`; it integrates only when that does not push further into the
+/// saturation (anti-windup by conditional integration).
+fn pi(integral: &mut f64, g: SiLoop, e: f64, extra: f64, limit: f64, dt: f64) -> f64 {
+    let unsat = g.kp * e + *integral + extra;
+    let (out, sat) = saturate(unsat, limit);
+    if !sat || unsat.signum() != e.signum() {
+        *integral += g.ki * e * dt;
+    }
+    out
+}
+
 /// Saturates `x` to +-limit; reports whether it did.
 fn saturate(x: f64, limit: f64) -> (f64, bool) {
     if x > limit {
@@ -176,31 +188,15 @@ impl Actuator {
                 let e = target - s.angle_rad;
                 let de = s.previous_position_error.map_or(0.0, |prev| (e - prev) / dt);
                 s.previous_position_error = Some(e);
-                let unsat = g.position.kp * e + g.position.ki * s.position_integral + g.position.kd * de;
-                let (w_ref, sat) = saturate(unsat, p.max_speed_rad_s);
-                if !sat || unsat.signum() != e.signum() {
-                    s.position_integral += e * dt;
-                }
+                let w_ref = pi(&mut s.position_integral, g.position, e, g.position.kd * de, p.max_speed_rad_s, dt);
                 s.speed_ref_rad_s = w_ref;
                 // Speed PI; its output is the current reference (paper, Fig. 7).
-                let ew = w_ref - s.speed_rad_s;
-                let unsat = g.speed.kp * ew + s.speed_integral;
-                let (i_ref, sat) = saturate(unsat, p.max_current_a);
-                // Anti-windup: integrate only when that does not push further into saturation.
-                if !sat || unsat.signum() != ew.signum() {
-                    s.speed_integral += g.speed.ki * ew * dt;
-                }
-                i_ref
+                pi(&mut s.speed_integral, g.speed, w_ref - s.speed_rad_s, 0.0, p.max_current_a, dt)
             }
         };
         s.current_ref_a = current_ref;
         // Current PI; its output is the bridge voltage, limited by the supply.
-        let ei = current_ref - s.current_a;
-        let unsat = g.current.kp * ei + s.current_integral;
-        let (u, sat) = saturate(unsat, p.supply_v);
-        if !sat || unsat.signum() != ei.signum() {
-            s.current_integral += g.current.ki * ei * dt;
-        }
+        let u = pi(&mut s.current_integral, g.current, current_ref - s.current_a, 0.0, p.supply_v, dt);
         s.voltage_v = u;
         // Electrical part, exact for a step of constant u and w: L di/dt = u - r i - k_e w.
         let i_inf = (u - p.back_emf_v_s_per_rad * s.speed_rad_s) / p.resistance_ohm;
