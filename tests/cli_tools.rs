@@ -147,3 +147,16 @@ fn sdo_block_transfer_from_the_command_line() {
     let o = morphd(&["sdo", "--bus", "mem", "--node", "2", "--block", "write", "0x6041", "0", "u16", "1"]);
     assert!(err(&o).contains("0x06010002"), "{}", err(&o));
 }
+
+#[test]
+fn commission_one_drive_or_refuse_an_unknown_one() {
+    let o = morphd(&["commission", "--bus", "mem", "--nodes", "3", "--json"]);
+    assert!(o.status.success(), "{}", err(&o));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let drives = report["drives"].as_array().unwrap();
+    assert_eq!(drives.len(), 1);
+    assert_eq!(drives[0]["node"], 3);
+    let o = morphd(&["commission", "--bus", "mem", "--nodes", "9"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("no configured drive has node id 9"), "{}", err(&o));
+}

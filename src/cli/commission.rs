@@ -23,6 +23,9 @@ pub struct CommissionArgs {
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Only these configured drives (e.g. a replaced one): --nodes 2 or --nodes 1,3.
+    #[arg(long, value_delimiter = ',', value_parser = super::bus_arg::parse_node)]
+    pub nodes: Vec<crate::canopen::NodeId>,
 }
 
 pub fn sdo_config(config: &crate::config::Config) -> SdoConfig {
@@ -40,7 +43,13 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
         let opened = args.bus.open(&config, &od)?;
         let (h, _task) = crate::bus::spawn(opened.port, sdo_config(&config));
         let opts = Options { store: args.store, dcf_out: args.dcf_out.clone() };
-        let report = commission(&h, &config, &od, &opts, &[]).await?;
+        for n in &args.nodes {
+            if !config.drives.iter().any(|d| d.node_id == *n) {
+                let known: Vec<String> = config.drives.iter().map(|d| d.node_id.to_string()).collect();
+                anyhow::bail!("--nodes {n}: no configured drive has node id {n}; the drives are {}", known.join(","));
+            }
+        }
+        let report = commission(&h, &config, &od, &opts, &args.nodes).await?;
         if args.json {
             println!("{}", serde_json::to_string_pretty(&report)?);
         } else {
