@@ -32,8 +32,39 @@ impl Drop for Proc {
     }
 }
 
+/// The lane's configuration: configs/wing.toml with the timing relaxed for a software-
+/// emulated VM (a slow guest must not look like a lost heartbeat or a dead drive).
+fn lane_config() -> &'static str {
+    static PATH: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    PATH.get_or_init(|| {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = morphd::config::WING_TOML
+            .replace("heartbeat_loss_factor = 3", "heartbeat_loss_factor = 10")
+            .replace("sdo_timeout_ms = 200", "sdo_timeout_ms = 1000")
+            .replace(
+                "flight_cases = \"flight-cases.csv\"",
+                &format!("flight_cases = {:?}", root.join("configs/flight-cases.csv")),
+            );
+        let path = std::env::temp_dir().join(format!("morphd-lane-{}.toml", std::process::id()));
+        std::fs::write(&path, text).unwrap();
+        morphd::config::load(&path).expect("the lane's configuration is valid");
+        path.to_string_lossy().into_owned()
+    })
+}
+
+/// `morphd SUBCOMMAND --config LANE ARGS...`
+fn with_config<'a>(args: &[&'a str]) -> Vec<&'a str> {
+    let mut v = vec![args[0], "--config", lane_config()];
+    v.extend_from_slice(&args[1..]);
+    v
+}
+
 fn morphd(args: &[&str]) -> Output {
-    Command::new(exe()).args(args).output().unwrap()
+    Command::new(exe()).args(with_config(args)).output().unwrap()
+}
+
+fn spawn_morphd(args: &[&str], dir: &Path) -> Proc {
+    spawn(exe(), &with_config(args), dir)
 }
 
 fn spawn(program: &str, args: &[&str], dir: &Path) -> Proc {
@@ -42,7 +73,7 @@ fn spawn(program: &str, args: &[&str], dir: &Path) -> Proc {
 }
 
 fn sim(nodes: &str, dir: &Path) -> Proc {
-    let p = spawn(exe(), &["sim", "--bus", &iface(), "--nodes", nodes], dir);
+    let p = spawn_morphd(&["sim", "--bus", &iface(), "--nodes", nodes], dir);
     std::thread::sleep(Duration::from_millis(500));
     p
 }
@@ -74,7 +105,7 @@ fn start_run(extra: &[&str], dir: &Path) -> (Proc, String) {
     let bus = iface();
     let mut args = vec!["run", "--bus", bus.as_str(), "--listen", "127.0.0.1:0"];
     args.extend_from_slice(extra);
-    let mut run = spawn(exe(), &args, dir);
+    let mut run = spawn_morphd(&args, dir);
     let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
     let addr = loop {
         let line = lines.next().expect("run printed its API address").unwrap();
@@ -154,7 +185,8 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     let record = dir.path().join("rec");
     let sim = sim("1,2,3,4", dir.path());
     let (mut run, addr) = start_run(&["--record", record.to_str().unwrap()], dir.path());
-    assert_eq!(http(&addr, "POST", "/api/mode", Some(r#"{"mode": "flight_case"}"#)).0, 200);
+    let (code, body) = http(&addr, "POST", "/api/mode", Some(r#"{"mode": "flight_case"}"#));
+    assert_eq!(code, 200, "{body}: {}", http(&addr, "GET", "/api/status", None).1);
     assert_eq!(http(&addr, "POST", "/api/flight-case", Some(r#"{"id": 19}"#)).0, 200);
     let (_, table) = http(&addr, "GET", "/api/flight-cases", None);
     let case = table["cases"].as_array().unwrap().iter().find(|c| c["id"] == 19).unwrap().clone();
@@ -185,11 +217,8 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
         morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), "bus.log").unwrap();
     let tpdos = recorded.iter().filter(|r| (0x181..=0x184).contains(&r.frame.raw_id())).count();
     assert!(tpdos > 100);
-    let mut monitor = spawn(
-        exe(),
-        &["monitor", "--bus", &iface2(), "--seconds", "120", "--count", &recorded.len().to_string()],
-        dir.path(),
-    );
+    let count = recorded.len().to_string();
+    let mut monitor = spawn_morphd(&["monitor", "--bus", &iface2(), "--seconds", "120", "--count", &count], dir.path());
     let mut ready = String::new();
     BufReader::new(monitor.0.stderr.take().unwrap()).read_line(&mut ready).unwrap();
     assert!(ready.contains("listening on"), "{ready}");
@@ -247,8 +276,9 @@ fn the_drives_stop_by_themselves_when_the_daemon_is_killed() {
     std::thread::sleep(Duration::from_millis(500));
     signal(&run, "KILL");
     let _ = run.0.wait();
-    // Consumer time: 100 ms x 3; then the drives fault with a heartbeat error.
-    std::thread::sleep(Duration::from_millis(800));
+    // Consumer time: 100 ms x 10 in the lane's configuration; then the drives fault
+    // with a heartbeat error.
+    std::thread::sleep(Duration::from_millis(2000));
     for node in 1..=4u8 {
         let sw = read_value(node, "0x6041", "0");
         assert!(sw & 0x0008 != 0, "node {node} not in fault: statusword 0x{sw:04X}");

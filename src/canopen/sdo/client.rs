@@ -112,11 +112,9 @@ enum State {
     BlockDownloadEnd,
     BlockUploadInitiate,
     BlockUploadSub {
-        buf: Vec<u8>,
-        next_seq: u8,
+        rx: block::Receiver,
         size: Option<usize>,
         crc: bool,
-        last_seen: bool,
     },
 }
 
@@ -405,22 +403,6 @@ fn step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> Step {
     }
 }
 
-/// The frames of one download sub-block from byte `from`, at most `blksize` segments.
-fn download_sub_block(data: &[u8], from: usize, blksize: u8) -> (Vec<Payload>, usize) {
-    let mut frames = Vec::new();
-    let mut at = from;
-    for seq in 1..=blksize {
-        let end = (at + 7).min(data.len());
-        let last = end == data.len();
-        frames.push(block::segment(seq, last, &data[at..end]));
-        at = end;
-        if last {
-            break;
-        }
-    }
-    (frames, at)
-}
-
 /// Block transfer transitions. Sub-block segments carry no command specifier, so in
 /// those states every frame but an abort (byte 0 = 0x80, sequence 0) is a segment.
 fn block_step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> Step {
@@ -447,7 +429,7 @@ fn block_step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> 
                     format!("the server asks for sub-blocks of {blksize} segments (1..127)"),
                 );
             }
-            let (frames, sent) = download_sub_block(data, 0, blksize);
+            let (frames, sent) = block::sub_block(data, 0, blksize);
             a.state = State::BlockDownloadSub { acked: 0, sent };
             Step::SendMany(frames)
         }
@@ -472,7 +454,7 @@ fn block_step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> 
                 );
             }
             // Resend from the first segment the server did not confirm.
-            let (frames, next) = download_sub_block(data, confirmed, blksize);
+            let (frames, next) = block::sub_block(data, confirmed, blksize);
             *acked = confirmed;
             *sent = next;
             Step::SendMany(frames)
@@ -496,62 +478,21 @@ fn block_step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> 
                     format!("the server announces {s} bytes, more than the {} accepted", config.max_upload),
                 );
             }
-            a.state = State::BlockUploadSub {
-                buf: Vec::with_capacity(size.unwrap_or(0)),
-                next_seq: 1,
-                size,
-                crc,
-                last_seen: false,
-            };
+            a.state = State::BlockUploadSub { rx: block::Receiver::new(size.unwrap_or(0)), size, crc };
             Step::Send(block::upload_start())
         }
-        State::BlockUploadSub { buf, next_seq, size, crc, last_seen } => {
-            if *last_seen {
-                // The end frame: unused bytes of the last segment, and the CRC.
-                if p[0] & 0xE3 != block::CS_6 | 0x01 {
-                    return Step::Fail(
-                        AbortCode::BAD_COMMAND,
-                        format!("unexpected command 0x{:02X} ending a block upload", p[0]),
-                    );
-                }
-                let unused = usize::from((p[0] >> 2) & 0x07);
-                let keep = buf.len().saturating_sub(unused);
-                buf.truncate(keep);
-                if *crc && block::crc16(buf) != u16::from_le_bytes([p[1], p[2]]) {
-                    return Step::Fail(AbortCode::CRC_ERROR, "the block upload's CRC does not match its data".into());
-                }
-                if let Some(s) = *size
-                    && s != buf.len()
-                {
-                    return Step::Fail(
-                        AbortCode::LENGTH_MISMATCH,
-                        format!("the server announced {s} bytes and sent {}", buf.len()),
-                    );
-                }
-                let out = std::mem::take(buf);
-                return Step::SendAndFinish(block::end_response(), Ok(SdoReply::Uploaded(out)));
+        State::BlockUploadSub { rx, size, crc } => {
+            if rx.last_seen {
+                return match rx.end(p, *crc, *size) {
+                    Ok(data) => Step::SendAndFinish(block::end_response(), Ok(SdoReply::Uploaded(data))),
+                    Err((code, detail)) => Step::Fail(code, format!("block upload: {detail}")),
+                };
             }
-            let seq = p[0] & 0x7F;
-            let last = p[0] & 0x80 != 0;
-            if seq == *next_seq {
-                buf.extend_from_slice(&p[1..8]);
-                if buf.len() > config.max_upload + 7 {
-                    return Step::Fail(
-                        AbortCode::OUT_OF_MEMORY,
-                        format!("the upload exceeds {} bytes", config.max_upload),
-                    );
-                }
-                *next_seq += 1;
+            let ack = rx.segment(p);
+            if rx.buf.len() > config.max_upload + 7 {
+                return Step::Fail(AbortCode::OUT_OF_MEMORY, format!("the upload exceeds {} bytes", config.max_upload));
             }
-            if last && seq == *next_seq - 1 {
-                *last_seen = true;
-            }
-            if last || seq == block::MAX_BLKSIZE {
-                let ackseq = *next_seq - 1;
-                *next_seq = 1;
-                return Step::Send(block::ack(ackseq, block::MAX_BLKSIZE));
-            }
-            Step::Ignore
+            ack.map_or(Step::Ignore, Step::Send)
         }
         _ => unreachable!("block_step is called in block states only"),
     }

@@ -37,10 +37,8 @@ enum State {
     BlockDownload {
         at: ObjectIndex,
         size: Option<usize>,
-        buf: Vec<u8>,
-        next_seq: u8,
+        rx: block::Receiver,
         crc: bool,
-        last_seen: bool,
     },
     /// Block upload initiated; waiting for the client's start.
     BlockUploadReady {
@@ -61,23 +59,11 @@ enum State {
     BlockUploadEnd,
 }
 
+/// The largest download this server takes (a client's announced size is not trusted).
+const MAX_DOWNLOAD: usize = 1 << 20;
+
 /// The block size this server asks for.
 const BLKSIZE: u8 = block::MAX_BLKSIZE;
-
-fn upload_sub_block(data: &[u8], from: usize, blksize: u8) -> (Vec<Payload>, usize) {
-    let mut frames = Vec::new();
-    let mut at = from;
-    for seq in 1..=blksize {
-        let end = (at + 7).min(data.len());
-        let last = end == data.len();
-        frames.push(block::segment(seq, last, &data[at..end]));
-        at = end;
-        if last {
-            break;
-        }
-    }
-    (frames, at)
-}
 
 /// One SDO server channel.
 #[derive(Debug, Default)]
@@ -122,47 +108,26 @@ impl SdoServer {
         }
         let abort = |at, code| Some(vec![wire::abort(at, code)]);
         match state {
-            State::BlockDownload { at, size, mut buf, mut next_seq, crc, last_seen: false } => {
-                let seq = p[0] & 0x7F;
-                let last = p[0] & 0x80 != 0;
-                if seq == next_seq {
-                    buf.extend_from_slice(&p[1..8]);
-                    next_seq += 1;
+            State::BlockDownload { at, size, mut rx, crc } if !rx.last_seen => {
+                let ack = rx.segment(p);
+                if rx.buf.len() > MAX_DOWNLOAD {
+                    return abort(at, AbortCode::OUT_OF_MEMORY);
                 }
-                let last_seen = last && seq == next_seq - 1;
-                let mut replies = Vec::new();
-                // The sub-block ends at its last segment or the block size, in sequence or
-                // not: the acknowledgement names the last good one, the client resends after.
-                if last || seq == BLKSIZE {
-                    replies.push(block::ack(next_seq - 1, BLKSIZE));
-                    next_seq = 1;
-                }
-                self.state = State::BlockDownload { at, size, buf, next_seq, crc, last_seen };
-                Some(replies)
+                self.state = State::BlockDownload { at, size, rx, crc };
+                Some(ack.into_iter().collect())
             }
-            State::BlockDownload { at, size, mut buf, crc, last_seen: true, .. } => {
-                if p[0] & 0xE3 != block::CS_6 | 0x01 {
-                    return abort(at, AbortCode::BAD_COMMAND);
-                }
-                let unused = usize::from((p[0] >> 2) & 0x07);
-                let keep = buf.len().saturating_sub(unused);
-                buf.truncate(keep);
-                if crc && block::crc16(&buf) != u16::from_le_bytes([p[1], p[2]]) {
-                    return abort(at, AbortCode::CRC_ERROR);
-                }
-                if size.is_some_and(|s| s != buf.len()) {
-                    return abort(at, AbortCode::LENGTH_MISMATCH);
-                }
-                Some(vec![match access.write(at, &buf) {
+            State::BlockDownload { at, size, mut rx, crc } => match rx.end(p, crc, size) {
+                Err((code, _)) => abort(at, code),
+                Ok(data) => Some(vec![match access.write(at, &data) {
                     Ok(()) => block::end_response(),
                     Err(code) => wire::abort(at, code),
-                }])
-            }
+                }]),
+            },
             State::BlockUploadReady { at, data, blksize, crc } => {
                 if p[0] != block::CS_5 | 0x03 {
                     return abort(at, AbortCode::BAD_COMMAND);
                 }
-                let (frames, sent) = upload_sub_block(&data, 0, blksize);
+                let (frames, sent) = block::sub_block(&data, 0, blksize);
                 self.state = State::BlockUploadSub { at, data, from: 0, sent, crc };
                 Some(frames)
             }
@@ -181,7 +146,7 @@ impl SdoServer {
                 if blksize == 0 || blksize > block::MAX_BLKSIZE {
                     return abort(at, AbortCode::INVALID_BLOCK_SIZE);
                 }
-                let (frames, next) = upload_sub_block(&data, confirmed, blksize);
+                let (frames, next) = block::sub_block(&data, confirmed, blksize);
                 self.state = State::BlockUploadSub { at, data, from: confirmed, sent: next, crc };
                 Some(frames)
             }
@@ -203,8 +168,12 @@ impl SdoServer {
                         }
                         let size = (p[0] & 0x02 != 0).then(|| u32::from_le_bytes([p[4], p[5], p[6], p[7]]) as usize);
                         let crc = p[0] & 0x04 != 0;
-                        self.state =
-                            State::BlockDownload { at, size, buf: Vec::new(), next_seq: 1, crc, last_seen: false };
+                        self.state = State::BlockDownload {
+                            at,
+                            size,
+                            rx: block::Receiver::new(size.unwrap_or(0).min(MAX_DOWNLOAD)),
+                            crc,
+                        };
                         Some(vec![block::download_initiate_response(at, BLKSIZE)])
                     }
                     block::CS_5 if p[0] & 0x03 == 0 => {
@@ -248,6 +217,9 @@ impl SdoServer {
                     return Some(wire::abort(at, AbortCode::TOGGLE_NOT_ALTERNATED));
                 }
                 buf.extend_from_slice(chunk);
+                if buf.len() > MAX_DOWNLOAD {
+                    return Some(wire::abort(at, AbortCode::OUT_OF_MEMORY));
+                }
                 if !last {
                     self.state = State::Download { at, size, buf, toggle: !toggle };
                     return Some(wire::download_segment_response(toggle));
@@ -464,6 +436,13 @@ mod tests {
         assert_eq!(s.handle(&block::download_initiate(at, 3), &mut map)[0][0] & 0xE0, 0xA0);
         assert_eq!(s.handle(&block::segment(1, true, b"abc"), &mut map)[0], block::ack(1, BLKSIZE));
         assert_eq!(code(s.handle(&block::end(4, 0xBEEF), &mut map)), AbortCode::CRC_ERROR);
+        // A client announcing 4 GiB gets no 4 GiB buffer: the size is not trusted.
+        assert_eq!(s.handle(&block::download_initiate(at, u32::MAX), &mut map)[0][0] & 0xE0, 0xA0);
+        match &s.state {
+            State::BlockDownload { rx, .. } => assert!(rx.buf.capacity() <= MAX_DOWNLOAD),
+            other => panic!("{other:?}"),
+        }
+        s.reset();
         // An invalid block size on an upload initiate.
         assert_eq!(code(s.handle(&block::upload_initiate(at, 0), &mut map)), AbortCode::INVALID_BLOCK_SIZE);
         // Unknown object.

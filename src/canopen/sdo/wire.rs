@@ -104,6 +104,7 @@ pub fn upload_response(at: ObjectIndex, data: &[u8]) -> Payload {
 pub mod block {
     use super::Payload;
     use crate::canopen::ObjectIndex;
+    use crate::canopen::sdo::AbortCode;
 
     /// Client: block download (ccs 6). Server: block upload (scs 6).
     pub const CS_6: u8 = 0xC0;
@@ -189,6 +190,81 @@ pub mod block {
     /// The receiver's end response.
     pub fn end_response() -> Payload {
         [CS_5 | 0x01, 0, 0, 0, 0, 0, 0, 0]
+    }
+
+    /// The frames of one sub-block of `data` from byte `from`, at most `blksize` segments,
+    /// and where it ends.
+    pub fn sub_block(data: &[u8], from: usize, blksize: u8) -> (Vec<Payload>, usize) {
+        let mut frames = Vec::new();
+        let mut at = from;
+        for seq in 1..=blksize {
+            let end = (at + 7).min(data.len());
+            let last = end == data.len();
+            frames.push(segment(seq, last, &data[at..end]));
+            at = end;
+            if last {
+                break;
+            }
+        }
+        (frames, at)
+    }
+
+    /// The receiving side of a block transfer (the client's upload, the server's download):
+    /// it takes segments in sequence and acknowledges each sub-block at its end.
+    #[derive(Debug, Clone, PartialEq, Eq)]
+    pub struct Receiver {
+        pub buf: Vec<u8>,
+        next_seq: u8,
+        /// The transfer's last segment came in sequence: the end frame is next.
+        pub last_seen: bool,
+    }
+
+    impl Receiver {
+        pub fn new(capacity: usize) -> Self {
+            Receiver { buf: Vec::with_capacity(capacity), next_seq: 1, last_seen: false }
+        }
+
+        /// One segment; the acknowledgement to send when it ends the sub-block. The
+        /// sub-block ends at its last segment or at the block size, in sequence or not:
+        /// the acknowledgement names the last good one and the sender resends after it.
+        pub fn segment(&mut self, p: &Payload) -> Option<Payload> {
+            let seq = p[0] & 0x7F;
+            let last = p[0] & 0x80 != 0;
+            if seq == self.next_seq {
+                self.buf.extend_from_slice(&p[1..8]);
+                self.next_seq += 1;
+                self.last_seen = last;
+            }
+            if !(last || seq == MAX_BLKSIZE) {
+                return None;
+            }
+            let ackseq = self.next_seq - 1;
+            self.next_seq = 1;
+            Some(ack(ackseq, MAX_BLKSIZE))
+        }
+
+        /// The end frame: the data (without the last segment's unused bytes), checked
+        /// against the CRC (when both sides use it) and the announced size.
+        pub fn end(&mut self, p: &Payload, crc: bool, size: Option<usize>) -> Result<Vec<u8>, (AbortCode, String)> {
+            if p[0] & 0xE3 != CS_6 | 0x01 {
+                return Err((
+                    AbortCode::BAD_COMMAND,
+                    format!("unexpected command 0x{:02X} ending a block transfer", p[0]),
+                ));
+            }
+            let unused = usize::from((p[0] >> 2) & 0x07);
+            let keep = self.buf.len().saturating_sub(unused);
+            self.buf.truncate(keep);
+            if crc && crc16(&self.buf) != u16::from_le_bytes([p[1], p[2]]) {
+                return Err((AbortCode::CRC_ERROR, "the block's CRC does not match its data".into()));
+            }
+            if let Some(s) = size
+                && s != self.buf.len()
+            {
+                return Err((AbortCode::LENGTH_MISMATCH, format!("{s} bytes announced and {} sent", self.buf.len())));
+            }
+            Ok(std::mem::take(&mut self.buf))
+        }
     }
 
     /// Segments needed for `len` bytes (at least one) and the unused bytes of the last.
