@@ -52,7 +52,9 @@ fn driver_task(rt: &tokio::runtime::Runtime) {
         let t0 = Instant::now();
         let producer = tokio::spawn(async move {
             for k in 0..total {
-                peer.send(Frame::new(CobId::new(0x181 + (k & 3) as u16).unwrap(), &k.to_le_bytes()).unwrap()).await;
+                peer.send(Frame::new(CobId::new(0x181 + (k & 3) as u16).unwrap(), &k.to_le_bytes()).unwrap())
+                    .await
+                    .unwrap();
                 if k % 4096 == 0 {
                     tokio::task::yield_now().await;
                 }

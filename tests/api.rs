@@ -123,7 +123,7 @@ fn demo_runs_from_a_fresh_folder_and_stops_cleanly() {
     assert!(o.status.success(), "{out}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(out.contains("flight case 19"), "{out}");
     assert!(out.contains("control API on http://127.0.0.1:"), "{out}");
-    assert!(out.contains("stopped: drives quick-stopped and disabled"), "{out}");
+    assert!(out.contains("stopped: quick stop and disable sent to every drive"), "{out}");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_morphd"))
         .args(["run", "--bus", "mem", "--listen", "0.0.0.0:0"])
         .env_remove("MORPHD_API_TOKEN")

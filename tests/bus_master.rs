@@ -28,12 +28,12 @@ async fn scripted_peer(bus: MemoryBus, tpdo_ms: u32) {
         tokio::select! {
             _ = tick.tick(), if seq < tpdo_ms => {
                 for node in 1..=4u16 {
-                    port.send(Frame::new(morphd::canopen::CobId::new(0x180 + node).unwrap(), &seq.to_le_bytes()).unwrap()).await;
+                    port.send(Frame::new(morphd::canopen::CobId::new(0x180 + node).unwrap(), &seq.to_le_bytes()).unwrap()).await.unwrap();
                 }
                 seq += 1;
             }
             f = port.recv() => {
-                let Some(f) = f else { return };
+                let Ok(f) = f else { return };
                 let id = f.raw_id();
                 if !(0x601..=0x604).contains(&id) { continue; }
                 let node = (id - 0x600) as u8;
@@ -53,7 +53,7 @@ async fn scripted_peer(bus: MemoryBus, tpdo_ms: u32) {
                 } else {
                     continue;
                 }
-                port.send(Frame::new(morphd::canopen::CobId::new(0x580 + u16::from(node)).unwrap(), &r).unwrap()).await;
+                port.send(Frame::new(morphd::canopen::CobId::new(0x580 + u16::from(node)).unwrap(), &r).unwrap()).await.unwrap();
             }
         }
     }
@@ -118,6 +118,44 @@ async fn aborts_and_timeouts_reach_the_caller() {
     assert!(tap.try_recv().is_err(), "nothing was sent");
 }
 
+/// The interface goes down under the driver: the transfer in progress fails at once
+/// with the reason (not after its timeout), so do later requests and sends, subscribers
+/// hear it, and the driver itself lives on: once the link is back, requests work again.
+#[tokio::test(start_paused = true)]
+async fn a_link_going_down_fails_what_is_in_progress_at_once_and_the_driver_recovers() {
+    let bus = MemoryBus::new();
+    tokio::spawn(scripted_peer(bus.clone(), 0));
+    let cfg = SdoConfig { timeout: Duration::from_secs(5), upload_retries: 0, ..SdoConfig::default() };
+    let port = bus.port();
+    let link = port.link_switch();
+    let (h, task) = bus::spawn(BusPort::Memory(port), cfg);
+    let mut events = h.subscribe().unwrap();
+    assert!(h.upload(n(1), ObjectIndex::new(0x1000, 0)).await.is_ok());
+    // Node 9 never answers: the upload is in progress when the link goes down.
+    let h2 = h.clone();
+    let pending = tokio::spawn(async move { h2.upload(n(9), ObjectIndex::new(0x1000, 0)).await });
+    tokio::time::sleep(Duration::from_millis(10)).await;
+    let t0 = tokio::time::Instant::now();
+    link.set_down();
+    let e = pending.await.unwrap().unwrap_err();
+    assert!(t0.elapsed() < Duration::from_millis(5), "failed at once, not at the 5 s timeout");
+    assert!(matches!(&e, RequestError::BusDown { bus, .. } if bus == "mem"), "{e}");
+    assert!(e.to_string().contains("nothing was sent"), "{e}");
+    let ev = events.recv().await.unwrap();
+    assert!(matches!(ev, MasterEvent::Link(morphd::bus::LinkEvent::Down { .. })), "{ev:?}");
+    assert!(matches!(h.upload(n(1), ObjectIndex::new(0x1000, 0)).await, Err(RequestError::BusDown { .. })));
+    assert!(matches!(
+        h.send(vec![Frame::new(morphd::canopen::CobId::new(0x80).unwrap(), &[]).unwrap()]).await,
+        Err(RequestError::BusDown { .. })
+    ));
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert!(!task.is_finished(), "the driver outlives its interface");
+    link.set_up();
+    let ev = tokio::time::timeout(Duration::from_secs(1), events.recv()).await.unwrap().unwrap();
+    assert!(matches!(ev, MasterEvent::Link(morphd::bus::LinkEvent::Up { .. })), "{ev:?}");
+    assert!(h.upload(n(1), ObjectIndex::new(0x1000, 0)).await.is_ok(), "requests work again");
+}
+
 #[tokio::test(start_paused = true)]
 async fn nmt_heartbeat_loss_and_boot_timeout() {
     let bus = MemoryBus::new();
@@ -131,7 +169,7 @@ async fn nmt_heartbeat_loss_and_boot_timeout() {
     h.nmt(NmtCommand::Start, Some(n(1))).await.unwrap();
     assert_eq!(peer.recv().await.unwrap().data(), &[0x01, 0x01]);
     for _ in 0..5 {
-        peer.send(NmtState::Operational.heartbeat_frame(n(1))).await;
+        peer.send(NmtState::Operational.heartbeat_frame(n(1))).await.unwrap();
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     tokio::time::sleep(Duration::from_secs(2)).await;

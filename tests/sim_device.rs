@@ -151,17 +151,17 @@ async fn raw_protocol_errors_get_their_codes() {
         }
     }
     // 0x06070010: a segmented download announcing 10 bytes that sends 3.
-    peer.send(ask(wire::download_initiate_segmented(o(0x6065, 0), 10))).await;
+    peer.send(ask(wire::download_initiate_segmented(o(0x6065, 0), 10))).await.unwrap();
     assert_eq!(reply(&mut peer).await[0], 0x60);
-    peer.send(ask(wire::segment(&[1, 2, 3], false, true))).await;
+    peer.send(ask(wire::segment(&[1, 2, 3], false, true))).await.unwrap();
     assert_eq!(wire::abort_code(&reply(&mut peer).await), AbortCode::LENGTH_MISMATCH);
     // 0x05040001: an unknown command specifier.
-    peer.send(ask([0xE0, 0, 0, 0, 0, 0, 0, 0])).await;
+    peer.send(ask([0xE0, 0, 0, 0, 0, 0, 0, 0])).await.unwrap();
     assert_eq!(wire::abort_code(&reply(&mut peer).await), AbortCode::BAD_COMMAND);
     // 0x05030000: an upload segment request with the wrong toggle.
-    peer.send(ask(wire::upload_request(o(0x1008, 0)))).await;
+    peer.send(ask(wire::upload_request(o(0x1008, 0)))).await.unwrap();
     assert_eq!(reply(&mut peer).await[0], 0x41);
-    peer.send(ask(wire::upload_segment_request(true))).await;
+    peer.send(ask(wire::upload_segment_request(true))).await.unwrap();
     assert_eq!(wire::abort_code(&reply(&mut peer).await), AbortCode::TOGGLE_NOT_ALTERNATED);
 }
 

@@ -5,7 +5,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use morphd::bus::{self, BusHandle, BusPort, MemoryBus};
+use morphd::bus::{self, BusHandle, BusPort, LinkSwitch, MemoryBus};
 use morphd::canopen::NodeId;
 use morphd::canopen::sdo::SdoConfig;
 use morphd::cia402::State;
@@ -24,6 +24,8 @@ struct Rig {
     sims: SimHandle,
     #[allow(dead_code)]
     h: BusHandle,
+    /// The master's link: taken down as `ip link set can0 down` would.
+    link: LinkSwitch,
 }
 
 async fn rig_with(config: Config, record: Option<std::path::PathBuf>) -> Rig {
@@ -36,11 +38,13 @@ async fn rig_with(config: Config, record: Option<std::path::PathBuf>) -> Rig {
         upload_retries: config.network.sdo_retries,
         ..SdoConfig::default()
     };
-    let (h, _d) = bus::spawn(BusPort::Memory(bus.port()), sdo);
+    let port = bus.port();
+    let link = port.link_switch();
+    let (h, _d) = bus::spawn(BusPort::Memory(port), sdo);
     let sup = supervisor::start(h.clone(), Arc::new(config), od, StartOptions { commission: true, record, stop: None })
         .await
         .unwrap();
-    Rig { sup, sims, h }
+    Rig { sup, sims, h, link }
 }
 
 async fn rig() -> Rig {
@@ -253,7 +257,7 @@ async fn recording_counts_every_frame_and_a_replay_gives_the_same_feedback() {
     wait_for(&r.sup, 2.0, all_enabled).await;
     r.sup.request(Request::Setpoint(vec![0.5, 0.4, 0.5, 0.4])).await.unwrap();
     tokio::time::sleep(Duration::from_secs(3)).await;
-    let counts = r.sup.shutdown().await.expect("recording counts");
+    let counts = r.sup.shutdown().await.counts.expect("recording counts");
     assert!(counts.frames_received > 1000, "{counts:?}");
     assert_eq!(counts.frames_written, counts.frames_received);
     let log = std::fs::read_to_string(dir.path().join("bus.log")).unwrap();
@@ -444,4 +448,104 @@ async fn a_drive_sent_to_pre_operational_by_another_master_is_a_fault() {
     let s = r.sup.status();
     assert!(s.log.iter().any(|l| l.contains("node 3: stop confirmed over SDO")), "{:?}", s.log);
     assert!(s.drives.iter().all(|d| !d.stop_unconfirmed), "{}", brief(&s));
+}
+
+/// The master's interface goes down under supervision (bus closed under the driver):
+/// at once every drive and the bus show the fault, nothing live is shown, setpoints and
+/// resets are refused with the reason, an E-stop is latched but said unsent; when the
+/// link is back a quick stop goes to every drive, they are re-commissioned, a reset
+/// enables them, and they must be homed before they move. (Before: the driver task
+/// ended, the status kept four healthy drives, E-stop answered 500.)
+#[tokio::test(start_paused = true)]
+async fn the_bus_going_down_under_the_driver_is_a_fault_of_every_drive_until_it_is_back() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint(vec![0.5; 4])).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    r.link.set_down();
+    // Seen at once: the driver's next receive reports it (no timeout involved).
+    tokio::time::sleep(Duration::from_millis(1)).await;
+    let s = r.sup.status();
+    assert!(!s.bus.up, "{:?}", s.bus);
+    assert_eq!(s.mode, Mode::Estop);
+    assert_eq!(s.bus.outages, 1);
+    assert!(s.bus.down_reason.as_deref().unwrap().contains("os error 100"), "{:?}", s.bus);
+    for d in &s.drives {
+        assert!(d.fault.as_deref().unwrap().contains("bus mem down"), "{}", brief(&s));
+        assert_eq!((d.state, d.nmt, d.position_mm, d.lvdt_mm), (None, None, None, None), "nothing stale shown");
+        assert!(d.stop_unconfirmed);
+    }
+    match r.sup.request(Request::Setpoint(vec![0.1; 4])).await {
+        Err(Refusal::BusDown { bus, reason }) => assert!(bus == "mem" && reason.contains("os error 100")),
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(r.sup.request(Request::Reset).await, Err(Refusal::BusDown { .. })));
+    let e = r.sup.request(Request::Estop).await.unwrap_err();
+    assert!(matches!(e, Refusal::EstopNotSent { .. }), "{e:?}");
+    assert!(e.to_string().contains("goes out the moment the bus is back"), "{e}");
+    // The drives, cut off from their master, stop by themselves (heartbeat consumer).
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert_eq!(r.sims.snapshot(n(1)).await.unwrap().state, State::Fault);
+    assert!(!r.sup.status().bus.up, "still down while the link is");
+
+    r.link.set_up();
+    let s = wait_for(&r.sup, 2.0, |s| s.bus.up).await;
+    assert_eq!(s.mode, Mode::Estop, "back, but waiting for a reset");
+    assert!(s.log.iter().any(|l| l.contains("bus mem is back after")), "{}", brief(&s));
+    assert!(
+        s.log.iter().any(|l| l.contains("quick stop on node(s) 1,2,3,4: the bus is back after an outage")),
+        "the first thing sent: {}",
+        brief(&s)
+    );
+    wait_for(&r.sup, 20.0, |s| s.log.iter().any(|l| l.contains("after the bus outage; they stay disabled"))).await;
+    r.sup.request(Request::Reset).await.unwrap();
+    let s = wait_for(&r.sup, 5.0, all_operational).await;
+    assert!(s.drives.iter().all(|d| d.fault.is_none()), "{}", brief(&s));
+    match r.sup.request(Request::Setpoint(vec![0.2; 4])).await {
+        Err(Refusal::NotReferenced { nodes }) => assert_eq!(nodes, "1,2,3,4"),
+        other => panic!("a drive may have rebooted unseen: {other:?}"),
+    }
+    r.sup.request(Request::Mode(Mode::Homing)).await.unwrap();
+    r.sup.request(Request::Setpoint(vec![0.2; 4])).await.unwrap();
+    assert_eq!(r.sup.status().bus.outages, 1);
+}
+
+/// A shutdown while the bus is down says that nothing reached the drives.
+#[tokio::test(start_paused = true)]
+async fn a_shutdown_while_the_bus_is_down_does_not_claim_the_drives_stopped() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.link.set_down();
+    wait_for(&r.sup, 1.0, |s| !s.bus.up).await;
+    let report = r.sup.shutdown().await;
+    let e = report.stopped.unwrap_err();
+    assert!(e.contains("no quick stop or disable reached the drives"), "{e}");
+}
+
+/// A drive reboots with the skin displaced: its encoder restarts from 0 there. Homing
+/// would make that displaced position the zero; re-referencing from the LVDT gives it
+/// the skin's measured displacement instead, without motion, so a 0.3 mm setpoint puts
+/// the LVDT at 0.3 mm (the field report: 1.15 mm in the old frame).
+#[tokio::test(start_paused = true)]
+async fn a_rebooted_drive_is_re_referenced_from_its_lvdt_and_moves_in_the_skin_frame() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r.sup.request(Request::Setpoint(vec![0.8; 4])).await.unwrap();
+    wait_for(&r.sup, 20.0, |s| lvdt_within(s, &[0.8; 4], 0.05)).await;
+    assert!(matches!(r.sup.request(Request::Rereference).await, Err(Refusal::NothingToReference)));
+    r.sims.inject(n(1), Fault::Reboot);
+    wait_for(&r.sup, 1.0, |s| s.mode == Mode::Estop).await;
+    r.sup.request(Request::Reset).await.unwrap();
+    let s = wait_for(&r.sup, 5.0, |s| all_enabled(s) && s.drives[0].lvdt_mm.is_some()).await;
+    let lvdt = s.drives[0].lvdt_mm.unwrap();
+    assert!(s.drives[0].position_mm.unwrap().abs() < 0.05, "the encoder restarted at 0: {}", brief(&s));
+    assert!(lvdt > 0.6, "the skin is still displaced: {}", brief(&s));
+    assert!(matches!(r.sup.request(Request::Setpoint(vec![0.3; 4])).await, Err(Refusal::NotReferenced { .. })));
+    r.sup.request(Request::Rereference).await.unwrap();
+    let s = wait_for(&r.sup, 2.0, |s| s.log.iter().any(|l| l.contains("node 1: reference checked"))).await;
+    let d = &s.drives[0];
+    assert!((d.position_mm.unwrap() - d.lvdt_mm.unwrap()).abs() <= 0.02, "{}", brief(&s));
+    assert!(s.log.iter().any(|l| l.contains("node 1: re-referenced from its LVDT: position := 0.")), "{}", brief(&s));
+    r.sup.request(Request::Setpoint(vec![0.3; 4])).await.unwrap();
+    wait_for(&r.sup, 20.0, |s| lvdt_within(s, &[0.3; 4], 0.05)).await;
 }

@@ -314,3 +314,107 @@ fn the_drives_stop_by_themselves_when_the_daemon_is_killed() {
         assert_eq!(read_value(node, "0x1003", "1") & 0xFFFF, 0x8130, "node {node}: last error");
     }
 }
+
+fn ip_link(state: &str) {
+    let o = Command::new("ip").args(["link", "set", &iface(), state]).output().unwrap();
+    assert!(o.status.success(), "ip link set {} {state}: {}", iface(), text(&o.stderr));
+}
+
+/// Brings vcan0 back up whatever the test does, so later tests find it up.
+struct LinkUp;
+
+impl Drop for LinkUp {
+    fn drop(&mut self) {
+        let _ = Command::new("ip").args(["link", "set", &iface(), "up"]).status();
+    }
+}
+
+/// `ip link set vcan0 down` under `morphd run` (and under the sim process), then up:
+/// the daemon shows the bus and every drive faulted and refuses setpoints while it is
+/// down, reopens the interface by itself, re-commissions the drives, waits for a reset,
+/// and wants them homed before they move.
+#[test]
+fn vcan0_taken_down_under_morphd_run_and_brought_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = sim("1,2,3,4", dir.path());
+    let (mut run, addr) = start_run(&[], dir.path());
+    let _up = LinkUp;
+    wait_json(&addr, 30, |s| s["drives"].as_array().unwrap().iter().all(|d| d["state"] == "operation_enabled"));
+    ip_link("down");
+    let s = wait_json(&addr, 5, |s| s["bus"]["up"] == false);
+    assert_eq!(s["mode"], "estop", "{s}");
+    assert!(s["bus"]["down_reason"].as_str().unwrap().contains("os error 100"), "{s}");
+    assert!(
+        s["drives"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|d| d["fault"].as_str().unwrap().contains("down") && d["state"].is_null()),
+        "{s}"
+    );
+    let (code, body) = http(&addr, "POST", "/api/setpoint", Some(r#"{"dy_mm": [0.2, 0.2, 0.2, 0.2]}"#));
+    assert_eq!(code, 503, "{body}");
+    assert!(body["error"].as_str().unwrap().contains("is down"), "{body}");
+    std::thread::sleep(Duration::from_secs(1));
+    ip_link("up");
+    let s = wait_json(&addr, 10, |s| s["bus"]["up"] == true);
+    assert_eq!(s["bus"]["outages"], 1, "{s}");
+    wait_json(&addr, 60, |s| {
+        s["log"].as_array().unwrap().iter().any(|l| l.as_str().unwrap().contains("they stay disabled until"))
+    });
+    let (code, body) = http(&addr, "POST", "/api/reset", Some("{}"));
+    assert_eq!(code, 200, "{body}");
+    wait_json(&addr, 30, |s| s["drives"].as_array().unwrap().iter().all(|d| d["state"] == "operation_enabled"));
+    let (code, body) = http(&addr, "POST", "/api/setpoint", Some(r#"{"dy_mm": [0.2, 0.2, 0.2, 0.2]}"#));
+    assert_eq!(code, 409, "not referenced after an outage: {body}");
+    assert_eq!(http(&addr, "POST", "/api/mode", Some(r#"{"mode": "homing"}"#)).0, 200);
+    let (code, body) = http(&addr, "POST", "/api/setpoint", Some(r#"{"dy_mm": [0.2, 0.2, 0.2, 0.2]}"#));
+    assert_eq!(code, 200, "{body}");
+    signal(&run, "TERM");
+    assert!(run.0.wait().unwrap().success());
+}
+
+/// The kernel's drop counter (SO_RXQ_OVFL): a socket with a small receive buffer that
+/// is not read during a flood loses frames in the kernel; morphd counts exactly those
+/// (received + dropped = sent), and its link reports them as an event.
+#[test]
+fn frames_dropped_in_the_kernel_are_counted() {
+    use morphd::bus::link::{Input, Link};
+    use morphd::bus::socketcan::SocketCanPort;
+    use morphd::canopen::{CobId, Frame};
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let rx = SocketCanPort::open(&iface()).unwrap();
+        rx.set_receive_buffer(4096).unwrap();
+        let tx = SocketCanPort::open(&iface()).unwrap();
+        let sent = 3000u32;
+        for k in 0..sent {
+            tx.send(Frame::new(CobId::new(0x181).unwrap(), &k.to_le_bytes()).unwrap()).await.unwrap();
+        }
+        let mut link = Link::new(morphd::bus::BusPort::SocketCan(rx));
+        let mut received = 0u32;
+        let mut reported = None;
+        let mut marker_sent = false;
+        loop {
+            match tokio::time::timeout(Duration::from_millis(300), link.recv()).await {
+                Ok(input) => match input.unwrap() {
+                    Input::Frame(f) if f.raw_id() == 0x7FF => break,
+                    Input::Frame(_) => received += 1,
+                    Input::Link(morphd::bus::LinkEvent::KernelDrops { total, .. }) => reported = Some(total),
+                    other => panic!("{other:?}"),
+                },
+                // Drained: the count comes with the next frame queued after the drops.
+                Err(_) if !marker_sent => {
+                    marker_sent = true;
+                    tx.send(Frame::new(CobId::new(0x7FF).unwrap(), &[]).unwrap()).await.unwrap();
+                }
+                Err(_) => panic!("the marker frame did not arrive"),
+            }
+        }
+        let dropped = link.kernel_drops();
+        eprintln!("flood of {sent}: {received} received, {dropped} dropped in the kernel");
+        assert!(dropped > 0, "a 4 KiB receive buffer cannot hold {sent} frames");
+        assert_eq!(u64::from(received) + dropped, u64::from(sent));
+        assert_eq!(reported, Some(dropped));
+    });
+}

@@ -39,10 +39,13 @@ impl From<Refusal> for ApiError {
             | Refusal::WrongMode { .. }
             | Refusal::Busy { .. }
             | Refusal::Cancelled { .. }
-            | Refusal::NotReferenced { .. } => StatusCode::CONFLICT,
+            | Refusal::NotReferenced { .. }
+            | Refusal::NothingToReference
+            | Refusal::CannotReference { .. } => StatusCode::CONFLICT,
             Refusal::UnknownFlightCase { .. } => StatusCode::NOT_FOUND,
             Refusal::Failed(_) => StatusCode::INTERNAL_SERVER_ERROR,
             Refusal::Stopped => StatusCode::INTERNAL_SERVER_ERROR,
+            Refusal::BusDown { .. } | Refusal::EstopNotSent { .. } => StatusCode::SERVICE_UNAVAILABLE,
         };
         ApiError(code, r.to_string())
     }
@@ -122,6 +125,10 @@ async fn reset(State(s): State<ApiState>) -> Reply {
     done(&s.sup, Command::Reset).await
 }
 
+async fn rereference(State(s): State<ApiState>) -> Reply {
+    done(&s.sup, Command::Rereference).await
+}
+
 async fn authorize(
     State(s): State<ApiState>,
     headers: HeaderMap,
@@ -140,7 +147,7 @@ async fn authorize(
 }
 
 async fn not_found() -> ApiError {
-    ApiError(StatusCode::NOT_FOUND, "no such endpoint; see GET /api/status, GET /api/flight-cases, POST /api/flight-case, /api/setpoint, /api/mode, /api/estop, /api/reset".into())
+    ApiError(StatusCode::NOT_FOUND, "no such endpoint; see GET /api/status, GET /api/flight-cases, POST /api/flight-case, /api/setpoint, /api/mode, /api/estop, /api/reset, /api/rereference".into())
 }
 
 pub fn router(state: ApiState) -> Router {
@@ -153,6 +160,7 @@ pub fn router(state: ApiState) -> Router {
         .route("/api/mode", post(mode))
         .route("/api/estop", post(estop))
         .route("/api/reset", post(reset))
+        .route("/api/rereference", post(rereference))
         .fallback(not_found)
         .layer(middleware::from_fn_with_state(state.clone(), authorize))
         .with_state(state)

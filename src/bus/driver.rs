@@ -2,6 +2,12 @@
 //! [`Master`] every received frame and deadline, sends what it asks, and hands events
 //! to subscribers and SDO results to whoever asked. No frame is dropped: every channel
 //! out of here is unbounded, and a subscriber that has gone is simply forgotten.
+//!
+//! The task outlives its interface (see [`Link`]): when the link goes down, subscribers
+//! get `MasterEvent::Link(Down)`, every SDO request in progress fails with
+//! `RequestError::BusDown`, and so does every request and send until the link is back
+//! (`MasterEvent::Link(Up)`); what the master's timers produce meanwhile (SYNC, its
+//! heartbeat) is not sent, and counted.
 
 use std::collections::HashMap;
 use std::time::{Duration, SystemTime};
@@ -10,13 +16,13 @@ use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
 
 use super::error::BusError;
-use super::handle::BusHandle;
+use super::handle::{BusHandle, RequestError};
+use super::link::{Input, Link, LinkEvent};
 use super::port::BusPort;
-use super::socketcan::Received;
 use crate::canopen::heartbeat::HeartbeatRule;
 use crate::canopen::master::{Master, MasterEvent};
 use crate::canopen::nmt::NmtCommand;
-use crate::canopen::sdo::{RequestId, SdoConfig, SdoError, SdoReply, SdoRequest};
+use crate::canopen::sdo::{RequestId, SdoConfig, SdoReply, SdoRequest};
 use crate::canopen::{Frame, NodeId};
 
 /// Which way a tapped frame went.
@@ -35,8 +41,8 @@ pub struct Tapped {
 }
 
 pub(crate) enum Command {
-    Sdo { node: NodeId, request: SdoRequest, reply: oneshot::Sender<Result<SdoReply, SdoError>> },
-    Send { frames: Vec<Frame>, done: oneshot::Sender<()> },
+    Sdo { node: NodeId, request: SdoRequest, reply: oneshot::Sender<Result<SdoReply, RequestError>> },
+    Send { frames: Vec<Frame>, done: oneshot::Sender<Result<(), RequestError>> },
     Nmt { command: NmtCommand, target: Option<NodeId> },
     Watch { node: NodeId, rule: HeartbeatRule },
     Unwatch(NodeId),
@@ -48,12 +54,12 @@ pub(crate) enum Command {
     Tap(mpsc::UnboundedSender<Tapped>),
 }
 
-/// Starts the driver task of a bus. It ends when every handle is dropped (returning
-/// `Ok`) or when the port fails.
+/// Starts the driver task of a bus. It ends when every handle is dropped or the
+/// in-process bus is gone; a failing interface is retried, not an end.
 pub fn spawn(port: BusPort, sdo: SdoConfig) -> (BusHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
     let (tx, rx) = mpsc::unbounded_channel();
     let name = port.name().to_string();
-    let task = tokio::spawn(run(port, Master::new(sdo), rx));
+    let task = tokio::spawn(run(Link::new(port), Master::new(sdo), rx));
     (BusHandle::new(tx, name), task)
 }
 
@@ -62,7 +68,7 @@ fn now() -> std::time::Instant {
 }
 
 struct Outlets {
-    pending: HashMap<RequestId, oneshot::Sender<Result<SdoReply, SdoError>>>,
+    pending: HashMap<RequestId, oneshot::Sender<Result<SdoReply, RequestError>>>,
     subscribers: Vec<mpsc::UnboundedSender<MasterEvent>>,
     taps: Vec<mpsc::UnboundedSender<Tapped>>,
 }
@@ -80,7 +86,7 @@ impl Outlets {
         if let MasterEvent::Sdo { completion, .. } = &ev
             && let Some(reply) = self.pending.remove(&completion.id)
         {
-            let _ = reply.send(completion.result.clone());
+            let _ = reply.send(completion.result.clone().map_err(RequestError::from));
             return;
         }
         match self.subscribers.as_slice() {
@@ -95,13 +101,19 @@ impl Outlets {
     }
 }
 
+fn bus_down(link: &Link) -> RequestError {
+    RequestError::BusDown { bus: link.name().to_string(), reason: link.down_reason().unwrap_or("down").to_string() }
+}
+
 async fn run(
-    mut port: BusPort,
+    mut link: Link,
     mut master: Master,
     mut commands: mpsc::UnboundedReceiver<Command>,
 ) -> Result<(), BusError> {
     let mut out = Outlets { pending: HashMap::new(), subscribers: Vec::new(), taps: Vec::new() };
-    let mut acks: Vec<oneshot::Sender<()>> = Vec::new();
+    let mut acks: Vec<oneshot::Sender<Result<(), RequestError>>> = Vec::new();
+    // Frames not sent because the link was down (SYNC, the master's heartbeat, a batch).
+    let mut unsent: u64 = 0;
     loop {
         let deadline = master.poll_timeout().map(Instant::from_std);
         let timer = async {
@@ -111,22 +123,43 @@ async fn run(
             }
         };
         tokio::select! {
-            received = port.recv() => match received {
-                Ok(Received::Frame(f)) => {
+            received = link.recv() => match received {
+                Ok(Input::Frame(f)) => {
                     out.tap(Direction::Rx, f);
                     master.handle_frame(f, now());
                 }
-                Ok(Received::Foreign(what)) => tracing::warn!(bus = port.name(), "ignored a frame CANopen does not use: {what}"),
-                Err(BusError::Closed) => return Ok(()),
-                Err(e) => return Err(e),
+                Ok(Input::Foreign(what)) => tracing::warn!(bus = link.name(), "ignored a frame CANopen does not use: {what}"),
+                Ok(Input::Link(ev)) => {
+                    if let LinkEvent::Down { .. } = &ev {
+                        // Every transfer in progress has failed: its requester hears it now.
+                        master.abandon_sdo();
+                        let e = bus_down(&link);
+                        for (_, reply) in out.pending.drain() {
+                            let _ = reply.send(Err(e.clone()));
+                        }
+                    }
+                    if let LinkEvent::Up { .. } = &ev && unsent > 0 {
+                        tracing::warn!(bus = link.name(), "{unsent} frame(s) were not sent while the link was down");
+                        unsent = 0;
+                    }
+                    out.event(MasterEvent::Link(ev));
+                }
+                Err(_) => return Ok(()),
             },
             command = commands.recv() => {
                 let Some(command) = command else { return Ok(()) };
                 let t = now();
+                let down = link.down_reason().is_some();
                 match command {
+                    Command::Sdo { reply, .. } if down => {
+                        let _ = reply.send(Err(bus_down(&link)));
+                    }
                     Command::Sdo { node, request, reply } => {
                         let id = master.sdo(node, request, t);
                         out.pending.insert(id, reply);
+                    }
+                    Command::Send { done, .. } if down => {
+                        let _ = done.send(Err(bus_down(&link)));
                     }
                     Command::Send { frames, done } => {
                         frames.into_iter().for_each(|f| master.send(f));
@@ -145,12 +178,23 @@ async fn run(
             }
             () = timer => master.handle_timeout(now()),
         }
+        let mut failed = false;
         while let Some(f) = master.poll_transmit() {
-            port.send(f).await?;
-            out.tap(Direction::Tx, f);
+            if failed || link.down_reason().is_some() {
+                unsent += 1;
+                continue;
+            }
+            match link.send(f).await {
+                Ok(()) => out.tap(Direction::Tx, f),
+                Err(BusError::Closed) => return Ok(()),
+                Err(_) => {
+                    failed = true;
+                    unsent += 1;
+                }
+            }
         }
         for ack in acks.drain(..) {
-            let _ = ack.send(());
+            let _ = ack.send(if failed { Err(bus_down(&link)) } else { Ok(()) });
         }
         while let Some(ev) = master.poll_event() {
             out.event(ev);

@@ -18,6 +18,8 @@ pub enum BusError {
     BadName { iface: String },
     #[error("CAN interface {iface:?}: {source}")]
     Io { iface: String, source: io::Error },
+    #[error("CAN interface {iface:?} is down (or its controller is bus-off)")]
+    LinkDown { iface: String },
     #[error("the bus driver has stopped")]
     Closed,
 }

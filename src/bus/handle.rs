@@ -24,6 +24,8 @@ pub enum RequestError {
     Refused { node: NodeId, source: LimitError },
     #[error("node {node}, {object}: {what} is not readable ({access})")]
     Access { node: NodeId, object: ObjectIndex, what: String, access: &'static str },
+    #[error("bus {bus} is down ({reason}): nothing was sent")]
+    BusDown { bus: String, reason: String },
     #[error("the bus driver has stopped")]
     Closed,
 }
@@ -51,7 +53,7 @@ impl BusHandle {
     async fn sdo(&self, node: NodeId, request: SdoRequest) -> Result<SdoReply, RequestError> {
         let (reply, rx) = oneshot::channel();
         self.command(Command::Sdo { node, request, reply })?;
-        Ok(rx.await.map_err(|_| RequestError::Closed)??)
+        rx.await.map_err(|_| RequestError::Closed)?
     }
 
     /// Raw SDO upload.
@@ -127,7 +129,7 @@ impl BusHandle {
     pub async fn send(&self, frames: Vec<Frame>) -> Result<(), RequestError> {
         let (done, rx) = oneshot::channel();
         self.command(Command::Send { frames, done })?;
-        rx.await.map_err(|_| RequestError::Closed)
+        rx.await.map_err(|_| RequestError::Closed)?
     }
 
     pub async fn nmt(&self, command: NmtCommand, target: Option<NodeId>) -> Result<(), RequestError> {

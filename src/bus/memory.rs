@@ -5,9 +5,10 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
+use super::error::BusError;
 use crate::canopen::Frame;
 
 /// Bits on the wire of a classic frame with an 11-bit identifier and `len` data bytes,
@@ -20,7 +21,7 @@ pub fn frame_bits(len: usize) -> u32 {
 
 #[derive(Debug)]
 struct Hub {
-    ports: Vec<(u64, mpsc::UnboundedSender<Frame>)>,
+    ports: Vec<(u64, mpsc::UnboundedSender<Frame>, watch::Receiver<bool>)>,
     next_port: u64,
     bitrate: Option<u32>,
     free_at: Option<Instant>,
@@ -57,11 +58,12 @@ impl MemoryBus {
     /// A new member of the bus.
     pub fn port(&self) -> MemoryPort {
         let (tx, rx) = mpsc::unbounded_channel();
+        let (down_tx, down) = watch::channel(false);
         let mut hub = self.hub.lock().expect("hub");
         let id = hub.next_port;
         hub.next_port += 1;
-        hub.ports.push((id, tx));
-        MemoryPort { id, bus: self.clone(), rx }
+        hub.ports.push((id, tx, down.clone()));
+        MemoryPort { id, bus: self.clone(), rx, down, switch: Arc::new(down_tx), reported: false }
     }
 
     /// Frames sent on this bus so far.
@@ -72,8 +74,25 @@ impl MemoryBus {
     fn deliver(&self, from: u64, frame: Frame) {
         let mut hub = self.hub.lock().expect("hub");
         hub.frames += 1;
-        // A member whose receiver is gone has left the bus.
-        hub.ports.retain(|(id, tx)| *id == from || tx.send(frame).is_ok());
+        // A member whose receiver is gone has left the bus; one whose link is down hears
+        // nothing (like a SocketCAN interface that is down).
+        hub.ports.retain(|(id, tx, down)| *id == from || *down.borrow() || tx.send(frame).is_ok());
+    }
+}
+
+/// Takes one member's link down and up again, as `ip link set vcan0 down` does to a
+/// SocketCAN interface: while it is down, the member's sends fail with ENETDOWN, it hears
+/// nothing, and its next receive reports the error once. For fault-injection tests.
+#[derive(Debug, Clone)]
+pub struct LinkSwitch(Arc<watch::Sender<bool>>);
+
+impl LinkSwitch {
+    pub fn set_down(&self) {
+        self.0.send_replace(true);
+    }
+
+    pub fn set_up(&self) {
+        self.0.send_replace(false);
     }
 }
 
@@ -83,10 +102,31 @@ pub struct MemoryPort {
     id: u64,
     bus: MemoryBus,
     rx: mpsc::UnboundedReceiver<Frame>,
+    down: watch::Receiver<bool>,
+    switch: Arc<watch::Sender<bool>>,
+    /// The link went down and the receiver has reported it.
+    reported: bool,
+}
+
+fn link_down() -> BusError {
+    BusError::Io { iface: "mem".into(), source: std::io::Error::from_raw_os_error(100) } // ENETDOWN
 }
 
 impl MemoryPort {
-    pub async fn send(&self, frame: Frame) {
+    /// The switch of this member's link.
+    pub fn link_switch(&self) -> LinkSwitch {
+        LinkSwitch(Arc::clone(&self.switch))
+    }
+
+    /// Whether this member's link is up (what a reopen finds).
+    pub fn link_up(&self) -> bool {
+        !*self.down.borrow()
+    }
+
+    pub async fn send(&self, frame: Frame) -> Result<(), BusError> {
+        if !self.link_up() {
+            return Err(link_down());
+        }
         let slot_end = {
             let mut hub = self.bus.hub.lock().expect("hub");
             hub.bitrate.map(|rate| {
@@ -108,11 +148,29 @@ impl MemoryPort {
             }
         }
         self.bus.deliver(self.id, frame);
+        Ok(())
     }
 
-    /// The next frame from another member; `None` only if the bus is gone.
-    pub async fn recv(&mut self) -> Option<Frame> {
-        self.rx.recv().await
+    /// The next frame from another member; `Closed` only if the bus is gone. A link
+    /// taken down is reported once (ENETDOWN); after that this waits for frames, which
+    /// come again once the link is up.
+    pub async fn recv(&mut self) -> Result<Frame, BusError> {
+        loop {
+            let down = *self.down.borrow_and_update();
+            if down && !self.reported {
+                self.reported = true;
+                return Err(link_down());
+            }
+            if !down {
+                self.reported = false;
+            }
+            tokio::select! {
+                f = self.rx.recv() => return f.ok_or(BusError::Closed),
+                changed = self.down.changed() => if changed.is_err() {
+                    return Err(BusError::Closed);
+                },
+            }
+        }
     }
 
     pub fn try_recv(&mut self) -> Option<Frame> {
@@ -123,7 +181,7 @@ impl MemoryPort {
 impl Drop for MemoryPort {
     fn drop(&mut self) {
         if let Ok(mut hub) = self.bus.hub.lock() {
-            hub.ports.retain(|(id, _)| *id != self.id);
+            hub.ports.retain(|(id, _, _)| *id != self.id);
         }
     }
 }
@@ -145,9 +203,9 @@ mod tests {
         let mut b = bus.port();
         let mut c = bus.port();
         for i in 0..100u16 {
-            a.send(Frame::internal(0x100 + i, &[i as u8])).await;
+            a.send(Frame::internal(0x100 + i, &[i as u8])).await.unwrap();
         }
-        b.send(Frame::internal(0x7FF, &[])).await;
+        b.send(Frame::internal(0x7FF, &[])).await.unwrap();
         for i in 0..100u16 {
             assert_eq!(b.recv().await.unwrap().raw_id(), 0x100 + i);
             assert_eq!(c.recv().await.unwrap().raw_id(), 0x100 + i);
@@ -164,7 +222,7 @@ mod tests {
         let mut b = bus.port();
         let t0 = Instant::now();
         for _ in 0..1000 {
-            a.send(Frame::internal(0x181, &[0; 8])).await;
+            a.send(Frame::internal(0x181, &[0; 8])).await.unwrap();
         }
         // 1000 frames of 135 bits at 1 Mbit/s: 135 ms on the wire, to within the 1 ms lead.
         let took = Instant::now() - t0;
@@ -172,5 +230,26 @@ mod tests {
         for _ in 0..1000 {
             b.recv().await.unwrap();
         }
+    }
+
+    #[tokio::test]
+    async fn a_link_taken_down_fails_sends_reports_once_and_hears_nothing_until_up() {
+        let bus = MemoryBus::new();
+        let a = bus.port();
+        let mut b = bus.port();
+        let switch = b.link_switch();
+        switch.set_down();
+        assert!(b.send(Frame::internal(0x100, &[1])).await.is_err(), "a send on a down link fails");
+        let e = b.recv().await.unwrap_err();
+        assert!(e.to_string().contains("os error 100"), "{e}");
+        a.send(Frame::internal(0x101, &[2])).await.unwrap();
+        // Reported once; the frame sent while down never arrives.
+        let waited = tokio::time::timeout(Duration::from_millis(20), b.recv()).await;
+        assert!(waited.is_err(), "{waited:?}");
+        switch.set_up();
+        assert!(b.link_up());
+        a.send(Frame::internal(0x102, &[3])).await.unwrap();
+        assert_eq!(b.recv().await.unwrap().raw_id(), 0x102);
+        b.send(Frame::internal(0x103, &[4])).await.unwrap();
     }
 }

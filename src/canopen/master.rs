@@ -32,6 +32,20 @@ pub enum MasterEvent {
     },
     /// Any other frame on the bus (other SDO channels, RPDOs, NMT of another master).
     Other(Frame),
+    /// The bus link itself (never from the protocol core: the bus driver reports it).
+    Link(LinkEvent),
+}
+
+/// What happened to the link under the master: the interface went down (or bus-off, or
+/// its transmit queue stayed full) and came back, or the kernel dropped received frames.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LinkEvent {
+    /// Nothing can be sent or received; every request in progress has failed.
+    Down { bus: String, reason: String },
+    /// Open again after `outage`: nothing sent or received in between reached anyone.
+    Up { bus: String, outage: std::time::Duration },
+    /// The kernel's receive queue overflowed: `total` frames lost on this bus so far.
+    KernelDrops { bus: String, total: u64 },
 }
 
 /// The master's protocol state for one bus.
@@ -43,6 +57,8 @@ pub struct Master {
     sync: Option<SyncProducer>,
     producer: Option<HeartbeatProducer>,
     next_request: u64,
+    /// Stale replies counted by clients since abandoned.
+    stale_before: u64,
     transmit: VecDeque<Frame>,
     events: VecDeque<MasterEvent>,
 }
@@ -56,6 +72,7 @@ impl Master {
             sync: None,
             producer: None,
             next_request: 0,
+            stale_before: 0,
             transmit: VecDeque::new(),
             events: VecDeque::new(),
         }
@@ -92,9 +109,18 @@ impl Master {
         id
     }
 
+    /// The link went down: every SDO transfer in progress is forgotten (its requester is
+    /// told by the driver); a reply that comes after the link is back is then stale.
+    pub fn abandon_sdo(&mut self) {
+        self.stale_before = self.stale_sdo_replies();
+        for c in self.clients.iter_mut() {
+            *c = None;
+        }
+    }
+
     /// SDO replies dropped on every channel because they answered no request in progress.
     pub fn stale_sdo_replies(&self) -> u64 {
-        self.clients.iter().flatten().map(SdoClient::stale_replies).sum()
+        self.stale_before + self.clients.iter().flatten().map(SdoClient::stale_replies).sum::<u64>()
     }
 
     pub fn nmt(&mut self, command: NmtCommand, target: Option<NodeId>) {

@@ -10,7 +10,7 @@ use anyhow::Context;
 use super::ConfigArg;
 use super::bus_arg::{BusArg, load_od, runtime};
 use crate::bus::candump::{self, LogRecord};
-use crate::bus::socketcan::Received;
+use crate::bus::link::{Input, Link};
 use crate::canopen::describe::{PdoMaps, describe_with};
 use crate::canopen::pdo::Direction;
 
@@ -58,7 +58,10 @@ pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     runtime()?.block_on(async {
-        let mut opened = args.bus.open(&config, &od)?;
+        let opened = args.bus.open(&config, &od)?;
+        let name = opened.name.clone();
+        // A link that goes down and comes back is reported and listened to again.
+        let mut link = Link::new(opened.port);
         // On stderr, so scripts can wait for it without mixing it into the decoded stream.
         eprintln!("monitor: listening on {}", opened.name);
         let deadline = args.seconds.map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s));
@@ -68,23 +71,25 @@ pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
                 break;
             }
             let received = match deadline {
-                Some(d) => match tokio::time::timeout_at(d, opened.port.recv()).await {
+                Some(d) => match tokio::time::timeout_at(d, link.recv()).await {
                     Ok(r) => r,
                     Err(_) => break,
                 },
                 None => tokio::select! {
-                    r = opened.port.recv() => r,
+                    r = link.recv() => r,
                     _ = tokio::signal::ctrl_c() => break,
                 },
             };
-            match received? {
-                Received::Frame(frame) => {
+            let Ok(received) = received else { break };
+            match received {
+                Input::Frame(frame) => {
                     let time = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default();
-                    let r = LogRecord { time, iface: opened.name.clone(), frame };
+                    let r = LogRecord { time, iface: name.clone(), frame };
                     writeln!(out, "{}  {}", r.to_line(), describe_with(&frame, Some(&od), &maps))?;
                     seen += 1;
                 }
-                Received::Foreign(what) => writeln!(out, "(not CANopen) {what}")?,
+                Input::Foreign(what) => writeln!(out, "(not CANopen) {what}")?,
+                Input::Link(ev) => eprintln!("monitor: {}", crate::daemon::status::describe_link(&ev)),
             }
         }
         Ok(ExitCode::SUCCESS)

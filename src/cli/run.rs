@@ -54,14 +54,36 @@ pub async fn serve(
     println!("operator page on http://{addr}/");
     let app = api::router(ApiState { sup: sup.clone(), token });
     axum::serve(listener, app).with_graceful_shutdown(stop).await.context("serving the API")?;
-    if let Some(c) = sup.shutdown().await {
-        println!(
-            "recording closed: {} of {} frames written, {} feedback rows, {} setpoint rows",
-            c.frames_written, c.frames_received, c.feedback_rows, c.setpoint_rows
-        );
+    let report = sup.shutdown().await;
+    if let Some(c) = report.counts {
+        println!("{}", recording_summary(&c));
     }
-    println!("stopped: drives quick-stopped and disabled");
-    Ok(())
+    match report.stopped {
+        Ok(()) => {
+            println!("stopped: quick stop and disable sent to every drive");
+            Ok(())
+        }
+        Err(e) => anyhow::bail!("shutdown: {e}"),
+    }
+}
+
+/// The recording's closing line: never "complete" when frames were lost on the way.
+pub fn recording_summary(c: &crate::daemon::recorder::Counts) -> String {
+    let kernel_drops = c.kernel_drops;
+    let mut line = format!(
+        "recording closed: {} of {} frames written, {} feedback rows, {} setpoint rows",
+        c.frames_written, c.frames_received, c.feedback_rows, c.setpoint_rows
+    );
+    if kernel_drops > 0 {
+        line += &format!(
+            "; INCOMPLETE: the kernel dropped {kernel_drops} received frame(s) before morphd read them (SO_RXQ_OVFL)"
+        );
+    } else if c.frames_written < c.frames_received {
+        line += "; INCOMPLETE: not every frame received was written";
+    } else {
+        line += "; complete (no frame dropped by the kernel or the recorder)";
+    }
+    line
 }
 
 /// A short table of the drives for the terminal.
@@ -130,4 +152,22 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         serve(sup, args.listen, token, stop_serving).await?;
         Ok(ExitCode::SUCCESS)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::recording_summary;
+    use crate::daemon::recorder::Counts;
+
+    #[test]
+    fn the_recording_summary_never_says_complete_when_frames_were_lost() {
+        let c =
+            Counts { frames_received: 100, frames_written: 100, feedback_rows: 40, setpoint_rows: 2, kernel_drops: 0 };
+        assert!(recording_summary(&c).ends_with("complete (no frame dropped by the kernel or the recorder)"));
+        let dropped = recording_summary(&Counts { kernel_drops: 3, ..c });
+        assert!(dropped.contains("INCOMPLETE: the kernel dropped 3 received frame(s)"), "{dropped}");
+        assert!(!dropped.contains("; complete"));
+        let short = recording_summary(&Counts { frames_written: 99, ..c });
+        assert!(short.contains("INCOMPLETE: not every frame received was written"), "{short}");
+    }
 }

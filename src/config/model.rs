@@ -137,6 +137,10 @@ pub struct Supervision {
     pub lvdt_trim_per_s: f64,
     /// The trim never exceeds this (mm), and says so when it is at the limit.
     pub lvdt_trim_max_mm: f64,
+    /// Re-referencing a drive from its LVDT (after a reboot or a bus outage): after it,
+    /// the drive's position and its LVDT must agree to within this (mm), or it stays
+    /// unreferenced with a fault.
+    pub reference_tolerance_mm: f64,
     pub fault_reaction: FaultReaction,
     /// How long a drive may take to reach operation enabled.
     pub enable_timeout: Duration,

@@ -165,6 +165,7 @@ pub struct RawSupervision {
     pub neighbours: S<Vec<[String; 2]>>,
     pub lvdt_trim_per_s: Option<S<f64>>,
     pub lvdt_trim_max_mm: Option<S<f64>>,
+    pub reference_tolerance_mm: Option<S<f64>>,
     pub fault_reaction: Option<S<String>>,
     pub enable_timeout_ms: Option<S<i64>>,
     pub api_token: Option<S<String>>,

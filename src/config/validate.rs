@@ -537,6 +537,10 @@ impl Validator<'_> {
                 Some(v) => self.non_negative(v, "supervision.lvdt_trim_max_mm", "mm")?,
                 None => 0.3,
             },
+            reference_tolerance_mm: match &s.reference_tolerance_mm {
+                Some(v) => self.positive(v, "supervision.reference_tolerance_mm", "mm")?,
+                None => 0.02,
+            },
             fault_reaction,
             enable_timeout: match &s.enable_timeout_ms {
                 Some(v) => self.ms(v, "supervision.enable_timeout_ms", 60_000)?,

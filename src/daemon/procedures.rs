@@ -12,7 +12,9 @@ use crate::cia402::enable::POLL;
 use crate::cia402::{EnableError, EnableStep, Enabler, Homing, HomingError, HomingStep};
 use crate::od::{DataType, Value};
 
-use crate::od::objects::{CONTROLWORD, HOMING_METHOD, MODES_OF_OPERATION as MODE, STATUSWORD};
+use crate::od::objects::{
+    CONTROLWORD, HOME_POSITION, HOMING_METHOD, MODES_OF_OPERATION as MODE, POSITION_ACTUAL, STATUSWORD,
+};
 
 /// Why a procedure on one drive did not finish.
 #[derive(Debug, Clone, thiserror::Error)]
@@ -23,6 +25,8 @@ pub enum ProcedureError {
     Homing { node: NodeId, error: HomingError, sdo: Option<RequestError> },
     #[error("node {node}: {error}")]
     Sdo { node: NodeId, error: RequestError },
+    #[error("node {node}: after re-referencing its position reads {actual} counts, not the {wanted} given")]
+    Reference { node: NodeId, wanted: i32, actual: i64 },
 }
 
 /// Every drive's error of a procedure run on all of them.
@@ -126,4 +130,29 @@ pub async fn home_drive(
             }
         }
     }
+}
+
+/// Makes the drive's present position `counts` without motion: home position 0x2081 :=
+/// counts, homing method 35 (the present position becomes the home position), 0x2081
+/// back to 0 (so a later homing makes the present position zero again, as documented),
+/// and the position actual value read back: it must be `counts`, to within one count.
+pub async fn rereference_drive(
+    h: &BusHandle,
+    node: NodeId,
+    counts: i32,
+    timeout: std::time::Duration,
+    restore_mode: i8,
+) -> Result<(), ProcedureError> {
+    let sdo = |error| ProcedureError::Sdo { node, error };
+    h.write(node, HOME_POSITION, &Value::Signed(counts.into()), DataType::Integer32).await.map_err(sdo)?;
+    let homed = home_drive(h, node, timeout, restore_mode).await;
+    let back = h.write(node, HOME_POSITION, &Value::Signed(0), DataType::Integer32).await.map_err(sdo);
+    homed?;
+    back?;
+    let actual = h.read(node, POSITION_ACTUAL, DataType::Integer32).await.map_err(sdo)?;
+    let actual = actual.as_i128().unwrap_or(i128::MAX) as i64;
+    if (actual - i64::from(counts)).abs() > 1 {
+        return Err(ProcedureError::Reference { node, wanted: counts, actual });
+    }
+    Ok(())
 }

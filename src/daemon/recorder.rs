@@ -36,6 +36,16 @@ pub struct Counts {
     pub frames_written: u64,
     pub feedback_rows: u64,
     pub setpoint_rows: u64,
+    /// Frames the kernel dropped on the bus before morphd read them (`SO_RXQ_OVFL`):
+    /// they are in no count above, and the recording is incomplete when this is not 0.
+    pub kernel_drops: u64,
+}
+
+impl Counts {
+    /// Every frame that reached the interface is in `bus.log`.
+    pub fn complete(&self) -> bool {
+        self.kernel_drops == 0 && self.frames_written == self.frames_received
+    }
 }
 
 pub struct Recorder {

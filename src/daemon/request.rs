@@ -12,6 +12,9 @@ pub enum Request {
     Mode(Mode),
     Estop,
     Reset,
+    /// Re-reference every drive that lost its position zero from its LVDT: the skin's
+    /// measured displacement becomes the drive's position, no motion.
+    Rereference,
 }
 
 /// Why a request was refused.
@@ -37,7 +40,21 @@ pub enum Refusal {
     #[error("the supervisor has stopped")]
     Stopped,
     #[error(
-        "node(s) {nodes} rebooted and lost their position zero (incremental encoder): home them first (mode homing), no setpoint moves them before"
+        "node(s) {nodes} lost their position reference (a reboot, or a bus outage during which one may have gone unseen; incremental encoder): re-reference them from their LVDTs (POST /api/rereference, no motion) or home them (mode homing: the present position becomes zero); no setpoint moves them before"
     )]
     NotReferenced { nodes: String },
+    #[error(
+        "bus {bus} is down ({reason}): nothing can reach the drives; morphd reopens it by itself, re-commissions the drives when it is back, then waits for a reset"
+    )]
+    BusDown { bus: String, reason: String },
+    #[error("no drive needs re-referencing: every drive's position is referenced")]
+    NothingToReference,
+    #[error(
+        "node {node} cannot be re-referenced from its LVDT now: {why} (it must be in operation enabled with fresh feedback)"
+    )]
+    CannotReference { node: String, why: &'static str },
+    #[error(
+        "E-stop latched, but bus {bus} is down ({reason}): no stop could be sent now. It goes out the moment the bus is back; until then only the drives' own watch of the master's heartbeat (0x1016) stops them"
+    )]
+    EstopNotSent { bus: String, reason: String },
 }

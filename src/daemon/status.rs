@@ -52,10 +52,36 @@ pub struct DriveStatus {
     pub feedback_samples: u64,
 }
 
+/// The bus under the drives, as the supervisor last heard from its driver.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BusStatus {
+    pub name: String,
+    pub up: bool,
+    /// Why it is down, while it is.
+    pub down_reason: Option<String>,
+    /// Times it went down since supervision started.
+    pub outages: u32,
+    /// Frames the kernel dropped before morphd read them (`SO_RXQ_OVFL`), all sockets.
+    pub kernel_drops: u64,
+}
+
+/// One line for a link event (the status log, `morphd monitor`).
+pub fn describe_link(ev: &crate::canopen::master::LinkEvent) -> String {
+    use crate::canopen::master::LinkEvent;
+    match ev {
+        LinkEvent::Down { bus, reason } => format!("bus {bus} is down: {reason}"),
+        LinkEvent::Up { bus, outage } => format!("bus {bus} is back after {} ms", outage.as_millis()),
+        LinkEvent::KernelDrops { bus, total } => {
+            format!("bus {bus}: the kernel dropped received frames ({total} so far): its receive queue was full")
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Status {
     pub mode: Mode,
     pub flight_case: Option<u32>,
+    pub bus: BusStatus,
     pub drives: Vec<DriveStatus>,
     /// The latest events, newest last.
     pub log: Vec<String>,

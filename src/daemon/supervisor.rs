@@ -31,11 +31,19 @@ use crate::od::ObjectDictionary;
 
 type Reply = oneshot::Sender<Result<(), Refusal>>;
 
+/// What a shutdown did: the recording's counts, and whether the stop reached the drives.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShutdownReport {
+    pub counts: Option<Counts>,
+    /// `Err` says what did not happen (the bus was down, a drive did not confirm).
+    pub stopped: Result<(), String>,
+}
+
 /// The handle the API and the CLI use.
 #[derive(Debug, Clone)]
 pub struct SupervisorHandle {
     tx: mpsc::UnboundedSender<(Request, Reply)>,
-    shutdown: mpsc::UnboundedSender<oneshot::Sender<Option<Counts>>>,
+    shutdown: mpsc::UnboundedSender<oneshot::Sender<ShutdownReport>>,
     pub status: Arc<Mutex<Status>>,
     pub table: Arc<FlightCaseTable>,
 }
@@ -51,11 +59,15 @@ impl SupervisorHandle {
         self.status.lock().expect("status").clone()
     }
 
-    /// Quick stop, disable, flush the recording; returns what was recorded.
-    pub async fn shutdown(&self) -> Option<Counts> {
+    /// Quick stop, disable, flush the recording; returns what was recorded and whether
+    /// the drives were reached.
+    pub async fn shutdown(&self) -> ShutdownReport {
+        let gone = || ShutdownReport { counts: None, stopped: Err("the supervisor had already stopped".into()) };
         let (tx, rx) = oneshot::channel();
-        self.shutdown.send(tx).ok()?;
-        rx.await.ok().flatten()
+        if self.shutdown.send(tx).is_err() {
+            return gone();
+        }
+        rx.await.unwrap_or_else(|_| gone())
     }
 }
 
@@ -118,6 +130,35 @@ async fn run_job(h: BusHandle, config: Arc<Config>, od: Arc<ObjectDictionary>, j
             .await
             .map_err(|e| JobFailure::Procedure(e.to_string()))
         }
+        Job::Rereference(list) => {
+            let timeout = config.supervision.enable_timeout;
+            let mode = plan::mode_of(config.control.strategy);
+            let tasks: Vec<_> = list
+                .into_iter()
+                .map(|(n, counts)| {
+                    let h = h.clone();
+                    tokio::spawn(async move { procedures::rereference_drive(&h, n, counts, timeout, mode).await })
+                })
+                .collect();
+            let mut errors = Vec::new();
+            for t in tasks {
+                match t.await {
+                    Ok(Ok(())) => {}
+                    Ok(Err(e)) => errors.push(e.to_string()),
+                    Err(e) => errors.push(format!("re-referencing task: {e}")),
+                }
+            }
+            if errors.is_empty() { Ok(()) } else { Err(JobFailure::Procedure(errors.join("; "))) }
+        }
+        Job::Recommission(nodes) => {
+            if nodes.is_empty() {
+                return Ok(());
+            }
+            let report = commission(&h, &config, &od, &Options::default(), &nodes)
+                .await
+                .map_err(|e| JobFailure::Commissioning(e.to_string()))?;
+            if report.all_ok() { Ok(()) } else { Err(JobFailure::Commissioning(report.to_string())) }
+        }
         Job::Reset { recommission, enable } => {
             if !recommission.is_empty() {
                 let report = commission(&h, &config, &od, &Options::default(), &recommission)
@@ -177,6 +218,7 @@ pub async fn start(
     let decoder =
         FeedbackDecoder::new(&config, plan::feedback_map(&od).map_err(|e| StartError::Enable(e.to_string()))?);
     let mut core = Core::new(Arc::clone(&config), decoder, rpdos, Arc::clone(&table), now());
+    core.set_bus_name(h.name());
     core.set_recording(recorder.as_ref().map(|r| r.counts));
     for d in &config.drives {
         h.watch_heartbeat(d.node_id, rule).map_err(|_| StartError::Bus)?;
@@ -275,7 +317,8 @@ impl Shell {
                 }
             }
         }
-        self.core.set_recording(self.recorder.as_ref().map(|r| r.counts));
+        let drops = self.core.status_bus().kernel_drops;
+        self.core.set_recording(self.recorder.as_ref().map(|r| Counts { kernel_drops: drops, ..r.counts }));
         *self.status.lock().expect("status") = self.core.status();
     }
 
@@ -296,6 +339,15 @@ impl Shell {
         &mut self,
         events: &mut mpsc::UnboundedReceiver<MasterEvent>,
         tap: &mut Option<mpsc::UnboundedReceiver<Tapped>>,
+    ) -> ShutdownReport {
+        let counts = self.stop_and_flush(events, tap).await;
+        ShutdownReport { counts, stopped: self.core.shutdown_outcome() }
+    }
+
+    async fn stop_and_flush(
+        &mut self,
+        events: &mut mpsc::UnboundedReceiver<MasterEvent>,
+        tap: &mut Option<mpsc::UnboundedReceiver<Tapped>>,
     ) -> Option<Counts> {
         if let Some(j) = self.job.take() {
             j.abort();
@@ -310,14 +362,15 @@ impl Shell {
         // its event in `events`; record both, so the log and the CSV end together.
         let _ = self.h.send(Vec::new()).await;
         while let Ok(ev) = events.try_recv() {
-            if let MasterEvent::Pdo { .. } = ev {
+            if let MasterEvent::Pdo { .. } | MasterEvent::Link(_) = ev {
                 self.core.handle_event(ev, now());
             }
         }
         self.drain().await;
+        let drops = self.core.status_bus().kernel_drops;
         let (Some(r), Some(tap)) = (self.recorder.as_mut(), tap.as_mut()) else { return None };
         match r.finish(tap) {
-            Ok(c) => Some(c),
+            Ok(c) => Some(Counts { kernel_drops: drops, ..c }),
             Err(e) => {
                 tracing::error!("recording: {e}");
                 None
@@ -329,7 +382,7 @@ impl Shell {
         mut self,
         mut events: mpsc::UnboundedReceiver<MasterEvent>,
         mut requests: mpsc::UnboundedReceiver<(Request, Reply)>,
-        mut shutdown: mpsc::UnboundedReceiver<oneshot::Sender<Option<Counts>>>,
+        mut shutdown: mpsc::UnboundedReceiver<oneshot::Sender<ShutdownReport>>,
         mut tap: Option<mpsc::UnboundedReceiver<Tapped>>,
         mut jobs: mpsc::UnboundedReceiver<Result<(), JobFailure>>,
         mut stops: mpsc::UnboundedReceiver<(NodeId, Result<u16, String>)>,
@@ -373,9 +426,9 @@ impl Shell {
                 }
                 // Every handle gone (None) is a shutdown too.
                 done = shutdown.recv() => {
-                    let counts = self.stop(&mut events, &mut tap).await;
+                    let report = self.stop(&mut events, &mut tap).await;
                     if let Some(done) = done {
-                        let _ = done.send(counts);
+                        let _ = done.send(report);
                     }
                     return;
                 }

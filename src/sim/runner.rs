@@ -9,7 +9,7 @@ use tokio::time::Instant;
 
 use super::faults::Fault;
 use super::node::{SimNode, Snapshot};
-use crate::bus::socketcan::Received;
+use crate::bus::link::{Input, Link};
 use crate::bus::{BusError, BusPort};
 use crate::canopen::NodeId;
 use crate::config::Config;
@@ -48,7 +48,9 @@ impl SimHandle {
 }
 
 /// Starts simulated drives for `nodes` on `port`. The task ends when the handle and
-/// the port are gone, or the port fails.
+/// the port are gone. Like a real drive, it outlives its interface: while the link is
+/// down the drives run on (their own watch of the master's heartbeat stops them) and
+/// what they send is lost.
 pub fn spawn(
     port: BusPort,
     config: &Config,
@@ -63,11 +65,11 @@ pub fn spawn(
         }
     }
     let (tx, rx) = mpsc::unbounded_channel();
-    (SimHandle { tx }, tokio::spawn(run(port, sims, rx)))
+    (SimHandle { tx }, tokio::spawn(run(Link::new(port), sims, rx)))
 }
 
 async fn run(
-    mut port: BusPort,
+    mut port: Link,
     mut sims: Vec<SimNode>,
     mut commands: mpsc::UnboundedReceiver<SimCommand>,
 ) -> Result<(), BusError> {
@@ -76,7 +78,10 @@ async fn run(
         let now = Instant::now().into_std();
         for s in sims.iter_mut() {
             while let Some(f) = s.poll_transmit(now) {
-                port.send(f).await?;
+                // A frame sent while the link is down is lost, as on a real bus.
+                if let Err(BusError::Closed) = port.send(f).await {
+                    return Ok(());
+                }
             }
         }
         let deadline = sims.iter().map(SimNode::poll_timeout).min().map(Instant::from_std);
@@ -88,15 +93,14 @@ async fn run(
         };
         tokio::select! {
             received = port.recv() => match received {
-                Ok(Received::Frame(f)) => {
+                Ok(Input::Frame(f)) => {
                     let now = Instant::now().into_std();
                     for s in sims.iter_mut() {
                         s.handle_frame(f, now);
                     }
                 }
-                Ok(Received::Foreign(_)) => {}
-                Err(BusError::Closed) => return Ok(()),
-                Err(e) => return Err(e),
+                Ok(Input::Foreign(_) | Input::Link(_)) => {}
+                Err(_) => return Ok(()),
             },
             command = commands.recv(), if commands_open => match command {
                 None => commands_open = false,

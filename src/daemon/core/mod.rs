@@ -7,7 +7,9 @@
 
 pub mod handshake;
 pub mod host_loop;
+mod link;
 pub mod policy;
+mod reference;
 pub mod trim;
 
 use std::collections::{BTreeSet, VecDeque};
@@ -19,7 +21,7 @@ use super::flight_cases::FlightCaseTable;
 use super::recorder::Counts;
 use super::request::{Refusal, Request};
 use super::setpoints;
-use super::status::{DriveStatus, LOG_LINES, Mode, Status};
+use super::status::{BusStatus, DriveStatus, LOG_LINES, Mode, Status};
 use crate::canopen::heartbeat::HeartbeatEvent;
 use crate::canopen::master::MasterEvent;
 use crate::canopen::nmt::NmtState;
@@ -43,6 +45,12 @@ pub enum Job {
     Homing(Vec<NodeId>),
     /// Commission `recommission` again (they rebooted), then bring up `enable`.
     Reset { recommission: Vec<NodeId>, enable: Vec<NodeId> },
+    /// Commission these again and leave them disabled (after a bus outage): the
+    /// operator's reset enables them.
+    Recommission(Vec<NodeId>),
+    /// Make each drive's position these counts (its LVDT's reading): home position
+    /// 0x2081, then homing method 35; no motion.
+    Rereference(Vec<(NodeId, i32)>),
 }
 
 impl Job {
@@ -50,6 +58,8 @@ impl Job {
         match self {
             Job::Homing(_) => "homing",
             Job::Reset { .. } => "a reset",
+            Job::Recommission(_) => "re-commissioning",
+            Job::Rereference(_) => "re-referencing",
         }
     }
 }
@@ -102,6 +112,7 @@ pub struct Core {
     table: Arc<FlightCaseTable>,
     mode: Mode,
     flight_case: Option<u32>,
+    bus: BusStatus,
     drives: Vec<DriveStatus>,
     /// Per drive: feedback has shown it moving (target not reached) since the last
     /// set-point, so a "target reached" is about that set-point.
@@ -122,6 +133,9 @@ pub struct Core {
     /// Drives that rebooted since their last homing: their incremental encoder counts
     /// from wherever they stood at power-on, so no setpoint may move them before homing.
     unreferenced: BTreeSet<NodeId>,
+    /// Per drive: re-referenced from its LVDT, the position it was given (mm); its next
+    /// feedback must agree with its LVDT (`reference::verify`).
+    verify_reference: Vec<Option<f64>>,
     job: Option<Job>,
     log: VecDeque<String>,
     recording: Option<Counts>,
@@ -179,6 +193,7 @@ impl Core {
             table,
             mode: Mode::Manual,
             flight_case: None,
+            bus: BusStatus { name: String::new(), up: true, down_reason: None, outages: 0, kernel_drops: 0 },
             drives,
             seen_moving: vec![false; n],
             desired: None,
@@ -189,6 +204,7 @@ impl Core {
             release: false,
             needs_commission: BTreeSet::new(),
             unreferenced: BTreeSet::new(),
+            verify_reference: vec![None; n],
             job: None,
             log: VecDeque::new(),
             recording: None,
@@ -209,11 +225,17 @@ impl Core {
         self.mode
     }
 
+    /// The bus's name, for the status (its events name it too).
+    pub fn set_bus_name(&mut self, name: &str) {
+        self.bus.name = name.to_string();
+    }
+
     /// The status: what the operator sees, built from the core's state.
     pub fn status(&self) -> Status {
         Status {
             mode: self.mode,
             flight_case: self.flight_case,
+            bus: self.bus.clone(),
             drives: self.drives.clone(),
             log: self.log.iter().cloned().collect(),
             recording: self.recording,
@@ -359,6 +381,25 @@ impl Core {
     }
 
     fn quick_stop(&mut self, nodes: &[NodeId], why: &str) {
+        if !self.bus.up {
+            // Nothing can be sent: the stop goes out when the bus is back (`link_event`).
+            self.handshake = None;
+            self.queued = false;
+            self.release = false;
+            self.desired = None;
+            for &node in nodes {
+                if let Some(i) = self.index_of(node) {
+                    self.stopping[i] = None;
+                    self.drives[i].stop_unconfirmed = true;
+                }
+            }
+            let list: Vec<String> = nodes.iter().map(ToString::to_string).collect();
+            return self.log(format!(
+                "quick stop on node(s) {} NOT sent ({why}): bus {} is down; it goes out when the bus is back",
+                list.join(","),
+                self.bus.name
+            ));
+        }
         let mut frames =
             self.rpdo_frames(cw::QUICK_STOP_CMD | cw::SWITCH_ON | cw::ENABLE_OPERATION, &self.sent, Some(nodes));
         frames.push(sync_frame());
@@ -431,7 +472,7 @@ impl Core {
         self.quick_stop(&all, why);
         self.mode = Mode::Estop;
         if let Some(job) = self.job.take() {
-            if let Job::Reset { recommission, .. } = &job {
+            if let Job::Reset { recommission, .. } | Job::Recommission(recommission) = &job {
                 self.needs_commission.extend(recommission.iter().copied());
             }
             self.actions.push_back(Action::Cancel);
@@ -504,6 +545,7 @@ impl Core {
             MasterEvent::Emcy(e) if e.is_reset() => self.log(e.to_string()),
             MasterEvent::Emcy(e) => self.fault(e.node, e.to_string()),
             MasterEvent::BadEmcy(e) => self.log(e.to_string()),
+            MasterEvent::Link(ev) => self.link_event(ev, now),
             MasterEvent::Sdo { .. } | MasterEvent::Other(_) => {}
         }
     }
@@ -534,6 +576,7 @@ impl Core {
         d.target_reached = f.statusword & sw::TARGET_REACHED != 0;
         d.feedback_samples += 1;
         self.watch.seen(i, now);
+        self.verify_reference(i);
         let state = State::from_statusword(f.statusword);
         if self.stopping[i].is_some() && (!state.power_on() || state == State::QuickStopActive) {
             self.stopping[i] = None;
@@ -649,7 +692,16 @@ impl Core {
         let mode = self.mode;
         if r == Request::Estop {
             self.estop("E-stop by the operator");
+            if !self.bus.up {
+                return Err(Refusal::EstopNotSent {
+                    bus: self.bus.name.clone(),
+                    reason: self.bus.down_reason.clone().unwrap_or_default(),
+                });
+            }
             return Ok(Admitted::Done);
+        }
+        if let Some(refusal) = self.bus_refusal() {
+            return Err(refusal);
         }
         if let Some(job) = &self.job {
             return Err(Refusal::Busy { running: job.name() });
@@ -681,6 +733,7 @@ impl Core {
             Request::FlightCase(_) => {
                 Err(Refusal::WrongMode { what: "flight cases", needed: Mode::FlightCase, actual: mode })
             }
+            Request::Rereference => self.rereference().map(|()| Admitted::Started),
             Request::Mode(Mode::Estop) => Err(Refusal::EstopIsNotAMode),
             Request::Mode(Mode::Homing) => {
                 self.mode = Mode::Homing;
@@ -728,6 +781,26 @@ impl Core {
                 Err(Refusal::Failed(format!("re-commissioning failed:\n{report}")))
             }
             (Job::Reset { .. }, Err(JobFailure::Procedure(e))) => Err(Refusal::Failed(e)),
+            (Job::Recommission(nodes), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
+                self.needs_commission.extend(nodes);
+                self.log(format!("re-commissioning after the bus outage failed; a reset tries again:\n{e}"));
+                Err(Refusal::Failed(e))
+            }
+            (Job::Rereference(_), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
+                Err(Refusal::Failed(format!("re-referencing failed: {e}")))
+            }
+            (Job::Rereference(done), Ok(())) => {
+                self.rereferenced(&done);
+                Ok(())
+            }
+            (Job::Recommission(nodes), Ok(())) => {
+                let list: Vec<String> = nodes.iter().map(ToString::to_string).collect();
+                self.log(format!(
+                    "re-commissioned node(s) {} after the bus outage; they stay disabled until POST /api/reset",
+                    list.join(",")
+                ));
+                Ok(())
+            }
             (Job::Reset { recommission, .. }, Ok(())) => {
                 if !recommission.is_empty() {
                     let list: Vec<String> = recommission.iter().map(ToString::to_string).collect();
@@ -811,10 +884,26 @@ impl Core {
 
     /// Shutdown, second half (after the drives had time to stop): power stages off.
     pub fn finish_shutdown(&mut self) {
+        if !self.bus.up {
+            return self.log(format!("shutdown: bus {} is down: no stop or disable could be sent", self.bus.name));
+        }
         let mut frames = self.rpdo_frames(cw::DISABLE_VOLTAGE, &self.sent, None);
         frames.push(sync_frame());
         self.actions.push_back(Action::Send(frames));
-        self.log("shutdown: quick stop, power stages disabled".into());
+        self.log("shutdown: quick stop and disable sent".into());
+    }
+
+    /// After the shutdown: whether the stop reached the drives, said without claiming
+    /// what did not happen.
+    pub fn shutdown_outcome(&self) -> Result<(), String> {
+        if !self.bus.up {
+            return Err(format!(
+                "bus {} is down ({}): no quick stop or disable reached the drives; only their own watch of the master's heartbeat (0x1016) stops them",
+                self.bus.name,
+                self.bus.down_reason.clone().unwrap_or_default()
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -610,7 +610,7 @@ fn a_rebooted_drive_is_not_moved_before_it_is_homed() {
     // Re-commissioned and enabled, but its encoder zero is where it stood at power-on.
     let e = b.request(Request::Setpoint(vec![0.3; 4])).unwrap_err();
     assert_eq!(e, Refusal::NotReferenced { nodes: "3".into() });
-    assert!(e.to_string().contains("home them first"), "{e}");
+    assert!(e.to_string().contains("home them (mode homing"), "{e}");
     assert!(b.sent().is_empty(), "nothing reaches the drives");
     b.request(Request::Mode(Mode::FlightCase)).unwrap();
     assert!(matches!(b.request(Request::FlightCase(19)), Err(Refusal::NotReferenced { .. })));
@@ -623,4 +623,60 @@ fn a_rebooted_drive_is_not_moved_before_it_is_homed() {
     b.actions();
     b.core.handle_job_done(Ok(()), b.t).unwrap();
     assert_eq!(b.request(Request::Setpoint(vec![0.3; 4])), Ok(Admitted::Done));
+}
+
+#[test]
+fn a_bus_down_faults_every_drive_sends_nothing_and_the_return_stops_and_recommissions_all() {
+    use crate::canopen::master::LinkEvent;
+    let mut b = bench();
+    for i in 0..b.drives() {
+        b.feedback(i, ENABLED, 0.1, 0.1);
+    }
+    assert_eq!(b.request(Request::Setpoint(vec![0.5; 4])), Ok(Admitted::Done));
+    b.actions();
+    let down = LinkEvent::Down { bus: "can0".into(), reason: "Network is down (os error 100)".into() };
+    b.core.handle_event(MasterEvent::Link(down), b.t);
+    let actions = b.actions();
+    assert!(
+        actions.iter().all(|a| !matches!(a, Action::Send(_) | Action::QuickStopBySdo(_))),
+        "nothing can be sent on a bus that is down: {actions:?}"
+    );
+    let s = b.core.status();
+    assert_eq!((s.mode, s.bus.up, s.bus.outages), (Mode::Estop, false, 1));
+    assert!(s.drives.iter().all(|d| d.fault.as_deref() == Some("bus can0 down: Network is down (os error 100)")));
+    assert!(s.drives.iter().all(|d| d.position_mm.is_none() && d.stop_unconfirmed));
+    assert!(matches!(b.request(Request::Mode(Mode::Manual)), Err(Refusal::BusDown { .. })));
+    assert!(matches!(b.request(Request::Estop), Err(Refusal::EstopNotSent { .. })));
+    // The feedback watch does not pile up faults while the bus is down.
+    b.advance(Duration::from_secs(2));
+    assert!(b.sent().is_empty());
+
+    b.core.handle_event(MasterEvent::Link(LinkEvent::Up { bus: "can0".into(), outage: Duration::from_secs(2) }), b.t);
+    let actions = b.actions();
+    let all = vec![n(1), n(2), n(3), n(4)];
+    let stop: Vec<&Frame> =
+        actions.iter().filter_map(|a| if let Action::Send(f) = a { Some(f) } else { None }).flatten().collect();
+    assert_eq!(stop.len(), 5, "an RPDO per drive and a SYNC: {actions:?}");
+    assert!(stop[..4].iter().all(|f| controlword(f) & 0x0004 == 0), "quick stop (bit 2 low)");
+    assert!(actions.contains(&Action::QuickStopBySdo(all.clone())), "their NMT state is unknown: by SDO too");
+    assert!(actions.contains(&Action::Start(Job::Recommission(all.clone()))));
+    assert_eq!(b.core.status().mode, Mode::Estop);
+    assert_eq!(b.core.handle_job_done(Ok(()), b.t), Ok(()));
+    assert_eq!(b.request(Request::Reset), Ok(Admitted::Started));
+    assert_eq!(b.actions(), vec![Action::Start(Job::Reset { recommission: vec![], enable: all })]);
+    assert_eq!(b.core.handle_job_done(Ok(()), b.t), Ok(()));
+    assert!(matches!(b.request(Request::Setpoint(vec![0.1; 4])), Err(Refusal::NotReferenced { .. })));
+}
+
+#[test]
+fn kernel_drops_reach_the_status_and_the_recording_counts_say_incomplete() {
+    use crate::canopen::master::LinkEvent;
+    let mut b = bench();
+    b.core.handle_event(MasterEvent::Link(LinkEvent::KernelDrops { bus: "can0".into(), total: 17 }), b.t);
+    let s = b.core.status();
+    assert_eq!((s.bus.kernel_drops, s.bus.up), (17, true), "drops are not a link failure");
+    assert!(s.log.iter().any(|l| l.contains("dropped received frames (17 so far)")));
+    let counts = Counts { frames_received: 10, frames_written: 10, kernel_drops: 17, ..Counts::default() };
+    assert!(!counts.complete());
+    assert!(Counts { kernel_drops: 0, ..counts }.complete());
 }
