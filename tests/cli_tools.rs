@@ -288,3 +288,32 @@ fn terminated_after_2_5_s(args: &[&str]) -> Output {
     assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
     child.wait_with_output().unwrap()
 }
+
+/// What `run` can refuse before it touches a drive: a port in use, a recording folder
+/// it cannot create, a token from the environment that is too short.
+#[test]
+fn run_refuses_a_bad_port_record_folder_or_token_before_commissioning() {
+    let exe = env!("CARGO_BIN_EXE_morphd");
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let t0 = std::time::Instant::now();
+    let o = std::process::Command::new(exe).args(["run", "--bus", "mem", "--listen", &addr]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
+    assert!(err(&o).contains(&format!("listening on {addr} (is another morphd running?)")), "{}", err(&o));
+    assert!(!err(&o).contains("commission"), "nothing commissioned: {}", err(&o));
+    let o = std::process::Command::new(exe)
+        .args(["run", "--bus", "mem", "--listen", "127.0.0.1:0", "--record", "/proc/morphd-cannot-be-here"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
+    assert!(err(&o).contains("recording to /proc/morphd-cannot-be-here"), "{}", err(&o));
+    assert!(!out(&o).contains("control API on"), "{}", out(&o));
+    assert!(t0.elapsed() < std::time::Duration::from_secs(5), "refused at once, before commissioning");
+    let o = std::process::Command::new(exe)
+        .args(["run", "--bus", "mem", "--listen", "127.0.0.1:0"])
+        .env("MORPHD_API_TOKEN", "short")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("MORPHD_API_TOKEN has 5 characters: a token of at least 16"), "{}", err(&o));
+}

@@ -1,6 +1,10 @@
 //! The control API: HTTP JSON on loopback by default. The router comes from a function
 //! so tests call it without a listener. Off loopback, every request but
-//! `GET /api/status` must carry `Authorization: Bearer <token>`.
+//! `GET /api/status` must carry `Authorization: Bearer <token>`; `guard` has the
+//! defences every request passes first (Host, Origin, JSON on every POST).
+
+pub mod guard;
+pub mod server;
 
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Request, State};
@@ -20,6 +24,14 @@ pub struct ApiState {
     pub sup: SupervisorHandle,
     /// Required on every request but GET /api/status, when set.
     pub token: Option<String>,
+    /// The host names accepted besides IP literals and localhost.
+    pub hosts: guard::HostPolicy,
+}
+
+impl ApiState {
+    pub fn new(sup: SupervisorHandle, token: Option<String>) -> ApiState {
+        ApiState { sup, token, hosts: guard::HostPolicy::default() }
+    }
 }
 
 /// A refusal as HTTP: 4xx with `{"error": "..."}`.
@@ -46,6 +58,7 @@ impl From<Refusal> for ApiError {
             Refusal::Failed(_) => StatusCode::INTERNAL_SERVER_ERROR,
             Refusal::Stopped => StatusCode::INTERNAL_SERVER_ERROR,
             Refusal::BusDown { .. } | Refusal::EstopNotSent { .. } => StatusCode::SERVICE_UNAVAILABLE,
+            Refusal::TooFast { .. } => StatusCode::TOO_MANY_REQUESTS,
         };
         ApiError(code, r.to_string())
     }
@@ -81,9 +94,11 @@ struct ModeBody {
 
 type Reply = Result<Json<serde_json::Value>, ApiError>;
 
+/// The request's answer: the mode as the supervisor left it when it took this request
+/// (not a later snapshot).
 async fn done(sup: &SupervisorHandle, c: Command) -> Reply {
-    sup.request(c).await?;
-    Ok(Json(json!({ "ok": true, "mode": sup.status().mode })))
+    let mode = sup.request(c).await?;
+    Ok(Json(json!({ "ok": true, "mode": mode })))
 }
 
 /// The operator page (the paper's GUI, Fig. 16): E-stop, modes, flight cases, the four
@@ -96,6 +111,62 @@ async fn operator_page() -> axum::response::Html<&'static str> {
 
 async fn status(State(s): State<ApiState>) -> Json<crate::daemon::status::Status> {
     Json(s.sup.status())
+}
+
+/// `GET /api/events`: the status as Server-Sent Events (`event: status`, the same JSON
+/// as `GET /api/status`) at the publishing rate, 20 Hz; a comment every 2 s keeps idle
+/// proxies from closing it. A reader that falls behind skips to the newest.
+async fn events(
+    State(s): State<ApiState>,
+) -> axum::response::Sse<impl futures_util::Stream<Item = Result<axum::response::sse::Event, std::convert::Infallible>>>
+{
+    use axum::response::sse::{Event, KeepAlive};
+    use tokio::sync::broadcast::error::RecvError;
+    let first = std::sync::Arc::new(s.sup.status());
+    let rx = s.sup.subscribe();
+    let stream = futures_util::stream::unfold((Some(first), rx), |(first, mut rx)| async move {
+        let status = match first {
+            Some(f) => f,
+            None => loop {
+                match rx.recv().await {
+                    Ok(st) => break st,
+                    Err(RecvError::Lagged(_)) => continue,
+                    Err(RecvError::Closed) => return None,
+                }
+            },
+        };
+        let event = Event::default()
+            .event("status")
+            .json_data(&*status)
+            .unwrap_or_else(|e| Event::default().comment(e.to_string()));
+        Some((Ok(event), (None, rx)))
+    });
+    axum::response::Sse::new(stream).keep_alive(KeepAlive::new().interval(std::time::Duration::from_secs(2)))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HistoryQuery {
+    seconds: Option<f64>,
+}
+
+/// `GET /api/history?seconds=N` (default 60, at most 600): the samples, oldest first.
+async fn history(
+    State(s): State<ApiState>,
+    query: Result<axum::extract::Query<HistoryQuery>, axum::extract::rejection::QueryRejection>,
+) -> Reply {
+    let q = query
+        .map_err(|e| ApiError(StatusCode::BAD_REQUEST, format!("{e}: the query takes seconds=N (0 < N <= 600)")))?;
+    let max = crate::daemon::history::SPAN.as_secs_f64();
+    let seconds = q.seconds.unwrap_or(60.0);
+    if !(seconds > 0.0 && seconds <= max) {
+        return Err(ApiError(
+            StatusCode::BAD_REQUEST,
+            format!("seconds={seconds} is not accepted: 0 < seconds <= {max}"),
+        ));
+    }
+    let samples = s.sup.history(seconds);
+    Ok(Json(json!({ "period_s": crate::daemon::history::PERIOD.as_secs_f64(), "samples": samples })))
 }
 
 async fn flight_cases(State(s): State<ApiState>) -> Json<crate::daemon::flight_cases::FlightCaseTable> {
@@ -117,15 +188,31 @@ async fn mode(State(s): State<ApiState>, body: Result<Json<ModeBody>, JsonReject
     done(&s.sup, Command::Mode(b.mode)).await
 }
 
-async fn estop(State(s): State<ApiState>) -> Reply {
-    done(&s.sup, Command::Estop).await
+/// The body of a request that takes no value: empty or `{}`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Empty {}
+
+fn no_value(body: &axum::body::Bytes) -> Result<(), ApiError> {
+    if body.iter().all(u8::is_ascii_whitespace) || serde_json::from_slice::<Empty>(body).is_ok() {
+        return Ok(());
+    }
+    Err(ApiError(StatusCode::BAD_REQUEST, "this request takes no value: send {} (or nothing) as its body".into()))
 }
 
-async fn reset(State(s): State<ApiState>) -> Reply {
+async fn estop(State(s): State<ApiState>, body: axum::body::Bytes) -> Reply {
+    // Stop first, judge the body after: a malformed E-stop still stops.
+    let r = done(&s.sup, Command::Estop).await;
+    no_value(&body).and(r)
+}
+
+async fn reset(State(s): State<ApiState>, body: axum::body::Bytes) -> Reply {
+    no_value(&body)?;
     done(&s.sup, Command::Reset).await
 }
 
-async fn rereference(State(s): State<ApiState>) -> Reply {
+async fn rereference(State(s): State<ApiState>, body: axum::body::Bytes) -> Reply {
+    no_value(&body)?;
     done(&s.sup, Command::Rereference).await
 }
 
@@ -135,19 +222,33 @@ async fn authorize(
     req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
+    guard::check(&s.hosts, req.method(), &headers)?;
     // The page itself is static; every request it makes carries the token.
-    let open = req.method() == Method::GET && matches!(req.uri().path(), "/api/status" | "/");
-    if let (Some(token), false) = (&s.token, open) {
-        let given = headers.get("authorization").and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
-        if given != Some(token.as_str()) {
-            return Err(ApiError(StatusCode::UNAUTHORIZED, "this request needs the header `Authorization: Bearer <token>` (supervision.api_token or MORPHD_API_TOKEN)".into()));
-        }
+    let read = req.method() == Method::GET || req.method() == Method::HEAD;
+    let open = read && matches!(req.uri().path(), "/api/status" | "/");
+    if let (Some(token), false) = (&s.token, open)
+        && !guard::token_ok(&headers, token)
+    {
+        return Err(ApiError(
+            StatusCode::UNAUTHORIZED,
+            "this request needs the header `Authorization: Bearer <token>` (supervision.api_token or MORPHD_API_TOKEN)"
+                .into(),
+        ));
     }
     Ok(next.run(req).await)
 }
 
+async fn method_not_allowed(method: Method, uri: axum::http::Uri) -> ApiError {
+    let path = uri.path();
+    let allowed = match path {
+        "/" | "/api/status" | "/api/flight-cases" | "/api/events" | "/api/history" => "GET (or HEAD)",
+        _ => "POST",
+    };
+    ApiError(StatusCode::METHOD_NOT_ALLOWED, format!("{method} is not taken by {path}: it takes {allowed}"))
+}
+
 async fn not_found() -> ApiError {
-    ApiError(StatusCode::NOT_FOUND, "no such endpoint; see GET /api/status, GET /api/flight-cases, POST /api/flight-case, /api/setpoint, /api/mode, /api/estop, /api/reset, /api/rereference".into())
+    ApiError(StatusCode::NOT_FOUND, "no such endpoint; see GET /api/status, GET /api/events, GET /api/history, GET /api/flight-cases, POST /api/flight-case, /api/setpoint, /api/mode, /api/estop, /api/reset, /api/rereference".into())
 }
 
 pub fn router(state: ApiState) -> Router {
@@ -155,6 +256,8 @@ pub fn router(state: ApiState) -> Router {
         .route("/", get(operator_page))
         .route("/api/status", get(status))
         .route("/api/flight-cases", get(flight_cases))
+        .route("/api/events", get(events))
+        .route("/api/history", get(history))
         .route("/api/flight-case", post(flight_case))
         .route("/api/setpoint", post(setpoint))
         .route("/api/mode", post(mode))
@@ -162,13 +265,22 @@ pub fn router(state: ApiState) -> Router {
         .route("/api/reset", post(reset))
         .route("/api/rereference", post(rereference))
         .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), authorize))
         .with_state(state)
 }
 
-/// The token in force: the environment's, else the configuration's.
-pub fn token(config: &crate::config::Config) -> Option<String> {
-    std::env::var("MORPHD_API_TOKEN").ok().filter(|t| !t.is_empty()).or_else(|| config.supervision.api_token.clone())
+/// The token in force: the environment's, else the configuration's; both at least 16
+/// characters.
+pub fn token(config: &crate::config::Config) -> Result<Option<String>, String> {
+    match std::env::var("MORPHD_API_TOKEN").ok().filter(|t| !t.is_empty()) {
+        Some(t) if t.chars().count() < 16 => Err(format!(
+            "MORPHD_API_TOKEN has {} characters: a token of at least 16 characters is required (as for supervision.api_token)",
+            t.chars().count()
+        )),
+        Some(t) => Ok(Some(t)),
+        None => Ok(config.supervision.api_token.clone()),
+    }
 }
 
 /// Refuses a non-loopback address without a token.

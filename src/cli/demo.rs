@@ -2,7 +2,6 @@
 //! four) simulated on the in-process bus, commissioning, supervision with the API, and
 //! flight case 19.
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -11,7 +10,7 @@ use std::time::Duration;
 use super::ConfigArg;
 use super::bus_arg::{BusArg, load_od, runtime};
 use super::commission::sdo_config;
-use super::run::{interrupted, serve, summary};
+use super::run::{ListenArgs, interrupted, serve, summary};
 use crate::daemon::status::Mode;
 use crate::daemon::supervisor::{self, Request, StartOptions};
 
@@ -19,8 +18,8 @@ use crate::daemon::supervisor::{self, Request, StartOptions};
 pub struct DemoArgs {
     #[command(flatten)]
     pub config: ConfigArg,
-    #[arg(long, default_value = "127.0.0.1:8080")]
-    pub listen: SocketAddr,
+    #[command(flatten)]
+    pub api: ListenArgs,
     /// Stop by itself after this many seconds (default: run until Ctrl-C).
     #[arg(long)]
     pub seconds: Option<f64>,
@@ -34,14 +33,15 @@ pub struct DemoArgs {
 pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
     let config = Arc::new(args.config.load()?);
     let od = load_od(&config)?;
-    let token = crate::api::token(&config);
-    crate::api::check_listen(&args.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
+    let token = crate::api::token(&config).map_err(|e| anyhow::anyhow!(e))?;
+    crate::api::check_listen(&args.api.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
     if let Some(s) = args.seconds
         && !(s > 0.0 && s <= 86_400.0)
     {
         anyhow::bail!("--seconds {s} is not accepted: 0 < seconds <= 86400");
     }
     runtime()?.block_on(async {
+        let listener = args.api.bind(&token).await?;
         let bus = BusArg { bus: Some(super::bus_arg::MEMORY_BUS.into()) };
         let opened = bus.open(&config, &od)?;
         println!("morphd demo: {} simulated EPOS2 drives on an in-process bus (no CAN hardware needed)", config.drives.len());
@@ -50,10 +50,11 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
         println!("commissioned and enabled; pushing flight case {}", args.case);
         sup.request(Request::Mode(Mode::FlightCase)).await?;
         sup.request(Request::FlightCase(args.case)).await?;
-        let a = args.listen;
+        let a = listener.local_addr()?;
+        let j = "-H 'content-type: application/json'";
         let example: Vec<&str> = config.drives.iter().map(|_| "0.5").collect();
         let example = example.join(", ");
-        println!("try:\n  curl http://{a}/api/status\n  curl http://{a}/api/flight-cases\n  curl -X POST http://{a}/api/flight-case -d '{{\"id\": 20}}' -H 'content-type: application/json'\n  curl -X POST http://{a}/api/mode -d '{{\"mode\": \"manual\"}}' -H 'content-type: application/json'\n  curl -X POST http://{a}/api/setpoint -d '{{\"dy_mm\": [{example}]}}' -H 'content-type: application/json'\n  curl -X POST http://{a}/api/estop ; curl -X POST http://{a}/api/reset");
+        println!("try:\n  curl http://{a}/api/status\n  curl http://{a}/api/flight-cases\n  curl -X POST http://{a}/api/flight-case -d '{{\"id\": 20}}' {j}\n  curl -X POST http://{a}/api/mode -d '{{\"mode\": \"manual\"}}' {j}\n  curl -X POST http://{a}/api/setpoint -d '{{\"dy_mm\": [{example}]}}' {j}\n  curl -X POST http://{a}/api/estop {j} ; curl -X POST http://{a}/api/reset {j}");
         let seconds = args.seconds;
         let status = sup.clone();
         let stop = async move {
@@ -68,7 +69,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
             }
             print!("{}", summary(&status.status()));
         };
-        serve(sup, args.listen, token, stop).await?;
+        serve(sup, listener, &args.api, token, stop).await?;
         Ok(ExitCode::SUCCESS)
     })
 }

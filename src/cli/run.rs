@@ -15,15 +15,61 @@ use crate::api::{self, ApiState};
 use crate::daemon::status::Status;
 use crate::daemon::supervisor::{self, StartOptions, SupervisorHandle};
 
+/// Where and how the control API listens (`run` and `demo`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ListenArgs {
+    /// Address of the control API (loopback unless a token is configured).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// A host name the API answers to besides IP addresses and localhost (as the
+    /// browser's address bar has it, without the port); repeatable. Any other Host is
+    /// refused, against DNS rebinding.
+    #[arg(long = "allow-host", value_name = "NAME")]
+    pub allow_host: Vec<String>,
+    /// Connections open at once; one more closes the oldest (so E-stop gets through).
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(4..=4096))]
+    pub max_connections: u32,
+    /// Milliseconds a client has to send a request's header before it is closed.
+    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(100..=600_000))]
+    pub header_timeout_ms: u64,
+}
+
+impl ListenArgs {
+    /// Checks the address against the token and binds it: before any drive is touched,
+    /// so a port in use is an error with nothing commissioned.
+    pub async fn bind(&self, token: &Option<String>) -> anyhow::Result<tokio::net::TcpListener> {
+        api::check_listen(&self.listen, token).map_err(|e| anyhow::anyhow!(e))?;
+        for name in &self.allow_host {
+            if name.is_empty() || name.contains([':', '/', ' ']) {
+                anyhow::bail!(
+                    "--allow-host {name:?} is not accepted: a host name without port or scheme (wing-rig.lab)"
+                );
+            }
+        }
+        let listener = tokio::net::TcpListener::bind(self.listen)
+            .await
+            .with_context(|| format!("listening on {} (is another morphd running?)", self.listen))?;
+        let addr = listener.local_addr()?;
+        eprintln!("bound {addr} for the control API: it serves once the drives are up");
+        Ok(listener)
+    }
+
+    fn limits(&self) -> api::server::Limits {
+        api::server::Limits {
+            max_connections: self.max_connections as usize,
+            header_read_timeout: std::time::Duration::from_millis(self.header_timeout_ms),
+        }
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
     #[command(flatten)]
     pub config: ConfigArg,
     #[command(flatten)]
     pub bus: MasterBusArg,
-    /// Address of the control API (loopback unless a token is configured).
-    #[arg(long, default_value = "127.0.0.1:8080")]
-    pub listen: SocketAddr,
+    #[command(flatten)]
+    pub api: ListenArgs,
     /// Record all bus traffic (candump log) and feedback/setpoints (CSV) into this folder.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
@@ -40,20 +86,19 @@ pub async fn interrupted() {
     }
 }
 
-/// Serves the API until `stop` resolves, then shuts the supervisor down.
+/// Serves the API on `listener` until `stop` resolves, then shuts the supervisor down.
 pub async fn serve(
     sup: SupervisorHandle,
-    listen: SocketAddr,
+    listener: tokio::net::TcpListener,
+    api_args: &ListenArgs,
     token: Option<String>,
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    api::check_listen(&listen, &token).map_err(|e| anyhow::anyhow!(e))?;
-    let listener = tokio::net::TcpListener::bind(listen).await.with_context(|| format!("listening on {listen}"))?;
     let addr = listener.local_addr()?;
     println!("control API on http://{addr}/api/status");
     println!("operator page on http://{addr}/");
-    let app = api::router(ApiState { sup: sup.clone(), token });
-    axum::serve(listener, app).with_graceful_shutdown(stop).await.context("serving the API")?;
+    let state = ApiState { sup: sup.clone(), token, hosts: api::guard::HostPolicy::new(&api_args.allow_host) };
+    api::server::serve(listener, api::router(state), api_args.limits(), stop).await;
     let report = sup.shutdown().await;
     if let Some(c) = report.counts {
         println!("{}", recording_summary(&c));
@@ -114,9 +159,10 @@ pub fn summary(s: &Status) -> String {
 pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let config = Arc::new(args.config.load()?);
     let od = load_od(&config)?;
-    let token = api::token(&config);
-    api::check_listen(&args.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
+    let token = api::token(&config).map_err(|e| anyhow::anyhow!(e))?;
+    api::check_listen(&args.api.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
     runtime()?.block_on(async {
+        let listener = args.api.bind(&token).await?;
         let opened = args.bus.open(&config, &od, "run")?;
         let (h, _driver) = crate::bus::spawn(opened.port, sdo_config(&config));
         // A signal during the start-up commissioning: the transfer under way ends,
@@ -149,7 +195,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                 interrupted().await;
             }
         };
-        serve(sup, args.listen, token, stop_serving).await?;
+        serve(sup, listener, &args.api, token, stop_serving).await?;
         Ok(ExitCode::SUCCESS)
     })
 }

@@ -5,6 +5,7 @@ pub mod commission;
 pub mod core;
 pub mod feedback;
 pub mod flight_cases;
+pub mod history;
 pub mod plan;
 pub mod procedures;
 pub mod recorder;

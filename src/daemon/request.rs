@@ -47,6 +47,10 @@ pub enum Refusal {
         "bus {bus} is down ({reason}): nothing can reach the drives; morphd reopens it by itself, re-commissions the drives when it is back, then waits for a reset"
     )]
     BusDown { bus: String, reason: String },
+    #[error(
+        "setpoints come faster than the bus budget takes them: at most one every {interval_ms:.1} ms (the drives take one per SYNC period, each costs two frames per drive); this one was not sent, the next may come in {wait_ms:.1} ms"
+    )]
+    TooFast { interval_ms: f64, wait_ms: f64 },
     #[error("no drive needs re-referencing: every drive's position is referenced")]
     NothingToReference,
     #[error(

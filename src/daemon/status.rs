@@ -79,6 +79,9 @@ pub fn describe_link(ev: &crate::canopen::master::LinkEvent) -> String {
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Status {
+    /// Seconds since supervision started, as of the latest input (the recording's and
+    /// the log's time base).
+    pub t_s: f64,
     pub mode: Mode,
     pub flight_case: Option<u32>,
     pub bus: BusStatus,

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::{broadcast, mpsc, oneshot};
 use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
@@ -16,11 +16,12 @@ use super::commission::{Options, commission};
 use super::core::{Action, Admitted, Core, Job, JobFailure};
 use super::feedback::FeedbackDecoder;
 use super::flight_cases::FlightCaseTable;
+use super::history::{self, History, Sample};
 use super::plan;
 use super::procedures::{self, ProcedureError};
 use super::recorder::{Counts, Recorder};
 pub use super::request::{Refusal, Request};
-use super::status::Status;
+use super::status::{Mode, Status};
 use crate::bus::{BusHandle, Tapped};
 use crate::canopen::NodeId;
 use crate::canopen::heartbeat::HeartbeatRule;
@@ -29,7 +30,8 @@ use crate::canopen::nmt::NmtCommand;
 use crate::config::Config;
 use crate::od::ObjectDictionary;
 
-type Reply = oneshot::Sender<Result<(), Refusal>>;
+/// The answer to a request: the mode the supervisor was in once it had taken it.
+type Reply = oneshot::Sender<Result<Mode, Refusal>>;
 
 /// What a shutdown did: the recording's counts, and whether the stop reached the drives.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,10 +48,14 @@ pub struct SupervisorHandle {
     shutdown: mpsc::UnboundedSender<oneshot::Sender<ShutdownReport>>,
     pub status: Arc<Mutex<Status>>,
     pub table: Arc<FlightCaseTable>,
+    /// The status every `history::PERIOD` (for `/api/events`); a slow reader skips.
+    published: broadcast::Sender<Arc<Status>>,
+    history: Arc<Mutex<History>>,
 }
 
 impl SupervisorHandle {
-    pub async fn request(&self, r: Request) -> Result<(), Refusal> {
+    /// Sends a request; `Ok` carries the mode once it was taken (a job's: once it ended).
+    pub async fn request(&self, r: Request) -> Result<Mode, Refusal> {
         let (tx, rx) = oneshot::channel();
         self.tx.send((r, tx)).map_err(|_| Refusal::Stopped)?;
         rx.await.map_err(|_| Refusal::Stopped)?
@@ -57,6 +63,16 @@ impl SupervisorHandle {
 
     pub fn status(&self) -> Status {
         self.status.lock().expect("status").clone()
+    }
+
+    /// The status as it is published, every `history::PERIOD`, from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<Status>> {
+        self.published.subscribe()
+    }
+
+    /// The samples of the last `seconds`.
+    pub fn history(&self, seconds: f64) -> Vec<Sample> {
+        self.history.lock().expect("history").last(seconds)
     }
 
     /// Quick stop, disable, flush the recording; returns what was recorded and whether
@@ -182,17 +198,9 @@ pub async fn start(
 ) -> Result<SupervisorHandle, StartError> {
     let n = config.drives.len();
     let table = Arc::new(FlightCaseTable::load(&config.supervision.flight_cases, n)?);
-    if opts.commission {
-        let options = Options { stop: opts.stop.clone(), ..Options::default() };
-        let report = commission(&h, &config, &od, &options, &[]).await?;
-        if report.interrupted() {
-            return Err(StartError::Interrupted(report.to_string()));
-        }
-        if !report.all_ok() {
-            return Err(StartError::Commission(report.to_string()));
-        }
-    }
-    let events = h.subscribe().map_err(|_| StartError::Bus)?;
+    // The recording starts first: a bad folder is refused before any drive is touched,
+    // and the commissioning's frames are in bus.log (the tap is unbounded: they wait
+    // there until the shell writes them).
     let tap = match &opts.record {
         Some(_) => Some(h.tap().map_err(|_| StartError::Bus)?),
         None => None,
@@ -204,6 +212,17 @@ pub async fn start(
         ),
         None => None,
     };
+    if opts.commission {
+        let options = Options { stop: opts.stop.clone(), ..Options::default() };
+        let report = commission(&h, &config, &od, &options, &[]).await?;
+        if report.interrupted() {
+            return Err(StartError::Interrupted(report.to_string()));
+        }
+        if !report.all_ok() {
+            return Err(StartError::Commission(report.to_string()));
+        }
+    }
+    let events = h.subscribe().map_err(|_| StartError::Bus)?;
     let rule = HeartbeatRule {
         period: config.network.heartbeat_period,
         loss_factor: config.network.heartbeat_loss_factor,
@@ -235,10 +254,20 @@ pub async fn start(
     let status = Arc::new(Mutex::new(core.status()));
     let (tx, rx) = mpsc::unbounded_channel();
     let (shutdown_tx, shutdown_rx) = mpsc::unbounded_channel();
-    let handle = SupervisorHandle { tx, shutdown: shutdown_tx, status: Arc::clone(&status), table };
+    let (published, _) = broadcast::channel(16);
+    let history = Arc::new(Mutex::new(History::default()));
+    let handle = SupervisorHandle {
+        tx,
+        shutdown: shutdown_tx,
+        status: Arc::clone(&status),
+        table,
+        published: published.clone(),
+        history: Arc::clone(&history),
+    };
     let (job_tx, job_rx) = mpsc::unbounded_channel();
     let (stop_tx, stop_rx) = mpsc::unbounded_channel();
-    let shell = Shell { core, h, config, od, status, recorder, job: None, pending: None, job_tx, stop_tx };
+    let shell =
+        Shell { core, h, config, od, status, recorder, job: None, pending: None, job_tx, stop_tx, published, history };
     tokio::spawn(shell.run(events, rx, shutdown_rx, tap, job_rx, stop_rx));
     Ok(handle)
 }
@@ -256,6 +285,8 @@ struct Shell {
     job_tx: mpsc::UnboundedSender<Result<(), JobFailure>>,
     /// SDO quick stops report here: the node and its statusword afterwards.
     stop_tx: mpsc::UnboundedSender<(NodeId, Result<u16, String>)>,
+    published: broadcast::Sender<Arc<Status>>,
+    history: Arc<Mutex<History>>,
 }
 
 /// The quick stop controlword by SDO, then the statusword: for a drive that may ignore
@@ -325,7 +356,7 @@ impl Shell {
     async fn request(&mut self, r: Request, reply: Reply) {
         match self.core.handle_request(r, now()) {
             Ok(Admitted::Done) => {
-                let _ = reply.send(Ok(()));
+                let _ = reply.send(Ok(self.core.mode()));
             }
             Ok(Admitted::Started) => self.pending = Some(reply),
             Err(e) => {
@@ -388,6 +419,8 @@ impl Shell {
         mut stops: mpsc::UnboundedReceiver<(NodeId, Result<u16, String>)>,
     ) {
         let mut requests_open = true;
+        let mut publish = tokio::time::interval(history::PERIOD);
+        publish.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         loop {
             let tick = Instant::from_std(self.core.poll_timeout());
             tokio::select! {
@@ -413,7 +446,7 @@ impl Shell {
                     self.job = None;
                     let reply = self.core.handle_job_done(result, now());
                     if let Some(pending) = self.pending.take() {
-                        let _ = pending.send(reply);
+                        let _ = pending.send(reply.map(|()| self.core.mode()));
                     }
                     self.drain().await;
                 }
@@ -431,6 +464,12 @@ impl Shell {
                         let _ = done.send(report);
                     }
                     return;
+                }
+                _ = publish.tick() => {
+                    let s = self.core.status();
+                    self.history.lock().expect("history").push(Sample::of(&s));
+                    // No page listening is no error.
+                    let _ = self.published.send(Arc::new(s));
                 }
                 _ = tokio::time::sleep_until(tick) => {
                     while let Ok(ev) = events.try_recv() {

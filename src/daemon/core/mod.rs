@@ -5,6 +5,7 @@
 //! It never awaits, never reads the clock and never touches the bus: the shell in
 //! `daemon::supervisor` executes its actions.
 
+pub mod budget;
 pub mod handshake;
 pub mod host_loop;
 mod link;
@@ -136,6 +137,8 @@ pub struct Core {
     /// Per drive: re-referenced from its LVDT, the position it was given (mm); its next
     /// feedback must agree with its LVDT (`reference::verify`).
     verify_reference: Vec<Option<f64>>,
+    /// The API's bus budget for setpoints.
+    budget: budget::Budget,
     job: Option<Job>,
     log: VecDeque<String>,
     recording: Option<Counts>,
@@ -205,6 +208,7 @@ impl Core {
             needs_commission: BTreeSet::new(),
             unreferenced: BTreeSet::new(),
             verify_reference: vec![None; n],
+            budget: budget::Budget::new(&config),
             job: None,
             log: VecDeque::new(),
             recording: None,
@@ -233,6 +237,7 @@ impl Core {
     /// The status: what the operator sees, built from the core's state.
     pub fn status(&self) -> Status {
         Status {
+            t_s: self.t_s(self.now),
             mode: self.mode,
             flight_case: self.flight_case,
             bus: self.bus.clone(),
@@ -266,9 +271,11 @@ impl Core {
         self.config.control.strategy == Strategy::HostCascade
     }
 
-    /// A line for the event log (the shell reports what failed on its side this way).
+    /// A line for the event log (the shell reports what failed on its side this way),
+    /// stamped with the seconds since supervision started (as `t_s` in the recording).
     pub fn log(&mut self, line: String) {
         tracing::info!("{line}");
+        let line = format!("[{:.3} s] {line}", self.t_s(self.now));
         self.log.push_back(line);
         while self.log.len() > LOG_LINES {
             self.log.pop_front();
@@ -676,6 +683,12 @@ impl Core {
             return Err(Refusal::NotReferenced { nodes: nodes.join(",") });
         }
         setpoints::check(&self.config, &dy)?;
+        if let Err(wait) = self.budget.take(now) {
+            return Err(Refusal::TooFast {
+                interval_ms: self.budget.interval.as_secs_f64() * 1e3,
+                wait_ms: wait.as_secs_f64() * 1e3,
+            });
+        }
         self.desired = Some(dy.clone());
         self.trim = vec![0.0; dy.len()];
         for d in self.drives.iter_mut() {

@@ -169,6 +169,8 @@ fn a_set_point_that_comes_during_a_handshake_waits_for_the_edge() {
     let mut b = bench();
     b.request(Request::Setpoint(vec![0.5; 4])).unwrap();
     b.sent();
+    // One SYNC period later (the bus budget's interval), before any acknowledge.
+    b.t += b.config.network.sync_period;
     b.request(Request::Setpoint(vec![0.7; 4])).unwrap();
     assert!(b.sent().is_empty(), "bit 4 is still high: a second high would be no edge");
     for i in 0..4 {
@@ -392,7 +394,7 @@ fn feedback_is_recorded_and_shown_and_a_flight_case_names_itself() {
     b.request(Request::FlightCase(19)).unwrap();
     let s = b.core.status();
     assert_eq!(s.flight_case, Some(19));
-    assert!(s.log.iter().any(|l| l.starts_with("flight case 19: Ma 0.15")));
+    assert!(s.log.iter().any(|l| l.contains("s] flight case 19: Ma 0.15")), "{:?}", s.log);
     let recorded = b.actions().into_iter().find_map(|a| match a {
         Action::RecordSetpoint { mode, desired, .. } => Some((mode, desired)),
         _ => None,
@@ -679,4 +681,32 @@ fn kernel_drops_reach_the_status_and_the_recording_counts_say_incomplete() {
     let counts = Counts { frames_received: 10, frames_written: 10, kernel_drops: 17, ..Counts::default() };
     assert!(!counts.complete());
     assert!(Counts { kernel_drops: 0, ..counts }.complete());
+}
+
+#[test]
+fn setpoints_faster_than_the_bus_budget_are_refused_with_the_reason_and_send_nothing() {
+    let mut b = bench();
+    let interval = budget::setpoint_interval(&b.config);
+    assert_eq!(interval, b.config.network.sync_period, "the builtin rig: one per SYNC period");
+    assert_eq!(b.request(Request::Setpoint(vec![0.5; 4])), Ok(Admitted::Done));
+    b.sent();
+    b.t += interval / 2;
+    let e = b.request(Request::Setpoint(vec![0.6; 4])).unwrap_err();
+    assert!(matches!(e, Refusal::TooFast { .. }), "{e:?}");
+    assert!(e.to_string().contains("this one was not sent"), "{e}");
+    assert!(b.sent().is_empty());
+    assert_eq!(b.core.status().drives[0].setpoint_mm, Some(0.5), "the refused one changed nothing");
+    // A refused setpoint does not use the budget: at the interval the next is taken.
+    b.t += interval / 2;
+    assert_eq!(b.request(Request::Setpoint(vec![0.6; 4])), Ok(Admitted::Done));
+    // 2,000 requests in one second: at most one per interval is taken.
+    let mut taken = 0;
+    for _ in 0..2000 {
+        b.t += Duration::from_micros(500);
+        if b.request(Request::Setpoint(vec![0.5; 4])).is_ok() {
+            taken += 1;
+        }
+    }
+    let per_s = 1.0 / interval.as_secs_f64();
+    assert!(f64::from(taken) <= per_s + 1.0, "{taken} taken in 1 s, at most {per_s}");
 }
