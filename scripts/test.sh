@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The one test command: build, lint, unit and in-process tests, then the real-kernel
-# vcan lane (scripts/vcan-test.sh). Usage: scripts/test.sh   (from any folder)
-# MORPHD_SKIP_VCAN=1 skips the lane (it says so); CI always runs it.
+# vcan lane (scripts/vcan-test.sh) and the operator page in headless Chromium
+# (scripts/page-test.sh). Usage: scripts/test.sh   (from any folder)
+# MORPHD_SKIP_VCAN=1 skips the lane, MORPHD_SKIP_PAGE=1 the page test (each says so);
+# CI always runs both.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -29,9 +31,23 @@ if [ "$status" = 0 ]; then
         scripts/vcan-test.sh 2>&1 | tee -a "$log" || status=$?
     fi
 fi
+page="not run"
+if [ "$status" = 0 ]; then
+    if [ "${MORPHD_SKIP_PAGE:-0}" = 1 ] && [ "${CI:-}" != true ]; then
+        echo "== page test SKIPPED (MORPHD_SKIP_PAGE=1): the operator page was not tested"
+        page="skipped"
+    else
+        echo "== the operator page in headless Chromium"
+        pagelog=$(mktemp)
+        scripts/page-test.sh 2>&1 | tee "$pagelog" || status=$?
+        page=$(grep -Eo '[0-9]+ checks passed|FAILED: .*' "$pagelog" | tail -n 1 || true)
+        rm -f "$pagelog"
+    fi
+fi
 
 passed=$(grep -Eo '^test result: .* ([0-9]+) passed' "$log" | grep -Eo '[0-9]+ passed' | awk '{s+=$1} END {print s+0}')
 failed=$(grep -Eo '[0-9]+ failed;' "$log" | awk '{s+=$1} END {print s+0}')
 echo
+echo "page: ${page:-FAILED}"
 echo "rust: ${passed} passed, ${failed} failed"
 exit "$status"

@@ -101,7 +101,7 @@ async fn endpoints_and_refusals() {
         .unwrap();
     assert_eq!(res.status(), StatusCode::OK);
     let page = String::from_utf8(res.into_body().collect().await.unwrap().to_bytes().to_vec()).unwrap();
-    assert!(page.contains("E-STOP") && page.contains("/api/status"), "the operator page");
+    assert!(page.contains("E-STOP") && page.contains("/api/events"), "the operator page");
 }
 
 #[tokio::test(start_paused = true)]

@@ -786,6 +786,15 @@ impl Core {
                 self.sent = vec![0.0; self.config.drives.len()];
                 self.desired = None;
                 self.unreferenced.clear();
+                // What is shown must be what stands: no operator setpoint, each drive
+                // holding its (new) zero.
+                for d in self.drives.iter_mut() {
+                    d.setpoint_mm = None;
+                    d.target_mm = Some(0.0);
+                    d.trim_mm = 0.0;
+                    d.trim_at_limit = false;
+                }
+                self.trim = vec![0.0; self.config.drives.len()];
                 self.log("homing done: every actuator's present position is its zero (method 35)".into());
                 Ok(())
             }

@@ -64,8 +64,11 @@ impl Core {
             let mm = f64::from(counts) / cpm;
             self.unreferenced.remove(&node);
             self.verify_reference[i] = Some(mm);
-            // Hold where it stands: the next setpoint starts from here.
+            // Hold where it stands: the next setpoint starts from here, and the status
+            // shows that (no operator setpoint, the target is the present position).
             self.sent[i] = mm;
+            self.drives[i].setpoint_mm = None;
+            self.drives[i].target_mm = Some(mm);
             self.log(format!("node {node}: re-referenced from its LVDT: position := {mm:.4} mm"));
         }
     }

@@ -710,3 +710,16 @@ fn setpoints_faster_than_the_bus_budget_are_refused_with_the_reason_and_send_not
     let per_s = 1.0 / interval.as_secs_f64();
     assert!(f64::from(taken) <= per_s + 1.0, "{taken} taken in 1 s, at most {per_s}");
 }
+
+#[test]
+fn after_homing_the_status_shows_what_stands_no_stale_setpoint() {
+    let mut b = bench();
+    assert_eq!(b.request(Request::Setpoint(vec![0.5; 4])), Ok(Admitted::Done));
+    assert_eq!(b.core.status().drives[0].setpoint_mm, Some(0.5));
+    b.t += Duration::from_secs(1);
+    assert_eq!(b.request(Request::Mode(Mode::Homing)), Ok(Admitted::Started));
+    assert_eq!(b.core.handle_job_done(Ok(()), b.t), Ok(()));
+    let s = b.core.status();
+    assert!(s.drives.iter().all(|d| d.setpoint_mm.is_none() && d.target_mm == Some(0.0) && d.trim_mm == 0.0));
+    assert!(s.log.iter().any(|l| l.contains("homing done")));
+}
