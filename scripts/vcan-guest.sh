@@ -15,7 +15,9 @@ mkdir -p "$out"
     fi
     ip -brief link show type vcan
     export TMPDIR=${TMPDIR:-/tmp}
-    "$test_bin" --test-threads=1
+    export MORPHD_LANE_OUT=$out
+    # MORPHD_LANE_FILTER: run only the tests whose names contain it (while working on one).
+    "$test_bin" --test-threads=1 ${MORPHD_LANE_FILTER:-}
     status=$?
     echo "vcan-guest: test binary exited with $status"
     echo "$status" > "$out/status"

@@ -11,6 +11,14 @@ fn main() -> ExitCode {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = morphd::cli::Cli::parse();
+    if cli.command.prints_a_stream() {
+        // `morphd monitor | head`, `morphd gains | head -3`: a reader that has gone ends
+        // the tool quietly, as every Unix filter (Rust ignores SIGPIPE, so println! would
+        // panic). Not for the daemons (`run`, `demo`, `sim`): their sockets and the drives
+        // must never die of a closed pipe.
+        // SAFETY: setting a signal's disposition to its default, before any thread starts.
+        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    }
     match morphd::cli::run(cli) {
         Ok(code) => code,
         Err(e) => {

@@ -87,6 +87,65 @@ fn bench_sdo_prints_json_last() {
     assert!(v["round_trips_per_s"].as_f64().unwrap() > 0.0);
 }
 
+fn last_json(o: &Output) -> serde_json::Value {
+    let text = out(o);
+    serde_json::from_str(text.lines().last().unwrap_or("")).unwrap_or_else(|e| panic!("{e}: {text}{}", err(o)))
+}
+
+/// `bench commission`: the JSON shape, and the bound is what the figures say it is.
+#[test]
+fn bench_commission_prints_its_figures_against_the_bound_as_json() {
+    let o = morphd(&["bench", "commission", "--bus", "mem", "--drives", "2", "--drive-latency-us", "500"]);
+    assert!(o.status.success(), "{}", err(&o));
+    let v = last_json(&o);
+    let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k}: {v}"));
+    assert!(f("frames") > 100.0 && f("seconds") > 0.0, "{v}");
+    assert_eq!(f("bound_seconds"), f("bus_seconds").max(f("chain_seconds")), "{v}");
+    assert!((f("ratio") - f("seconds") / f("bound_seconds")).abs() < 1e-12, "{v}");
+    // 2 drives at 1 Mbit/s: the longest chain bounds it (each round trip 770 us).
+    assert!(f("chain_seconds") > f("bus_seconds"), "{v}");
+    assert!(f("sequential_seconds") > 1.5 * f("seconds"), "one after another takes longer: {v}");
+    assert_eq!((v["drives"].as_u64(), v["bitrate"].as_u64()), (Some(2), Some(1_000_000)));
+    let o = morphd(&["bench", "commission", "--bus", "vcan0"]);
+    assert!(err(&o).contains("in-process bus only"), "{}", err(&o));
+    let o = morphd(&["bench", "commission", "--bus", "mem", "--drives", "17"]);
+    assert!(!o.status.success());
+}
+
+/// `bench cycle`: the JSON shape of a short run.
+#[test]
+fn bench_cycle_prints_its_figures_as_json() {
+    let o = morphd(&[
+        "bench",
+        "cycle",
+        "--bus",
+        "mem",
+        "--sync-us",
+        "5000",
+        "--seconds",
+        "1",
+        "--strategy",
+        "host_cascade",
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let v = last_json(&o);
+    for k in [
+        "sync_period_p50_us",
+        "sync_period_p99_us",
+        "sync_period_max_us",
+        "cycle_latency_p99_us",
+        "cpu_percent",
+        "rss_mb",
+    ] {
+        assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {v}");
+    }
+    for k in ["tpdo_lost", "rpdo_late", "cycles"] {
+        assert!(v[k].as_u64().is_some(), "{k}: {v}");
+    }
+    assert!(v["cycles"].as_u64().unwrap() > 100, "{v}");
+    assert_eq!(v["strategy"], "host_cascade");
+}
+
 #[test]
 fn simulate_writes_csv_and_svg() {
     let dir = tempfile::tempdir().unwrap();
@@ -316,4 +375,29 @@ fn run_refuses_a_bad_port_record_folder_or_token_before_commissioning() {
         .unwrap();
     assert_eq!(o.status.code(), Some(1));
     assert!(err(&o).contains("MORPHD_API_TOKEN has 5 characters: a token of at least 16"), "{}", err(&o));
+}
+
+/// `morphd monitor --replay big.log | head -1`: the reader goes away, the tool ends
+/// quietly (SIGPIPE, as every Unix filter), no panic message.
+#[test]
+fn a_closed_pipe_ends_a_tool_quietly() {
+    use std::io::{BufRead, BufReader};
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("big.log");
+    let line = "(1700000000.000000) vcan0 181#3702000000000000\n";
+    std::fs::write(&log, line.repeat(200_000)).unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_morphd"))
+        .args(["monitor", "--replay", log.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut first).unwrap();
+    assert!(first.contains("181#"), "{first}");
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(o.status.signal(), Some(13), "ended by SIGPIPE: {:?} {stderr}", o.status);
 }

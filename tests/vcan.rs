@@ -236,7 +236,8 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     let count = recorded.len().to_string();
     let mut monitor = spawn_morphd(&["monitor", "--bus", &iface2(), "--seconds", "120", "--count", &count], dir.path());
     let mut ready = String::new();
-    BufReader::new(monitor.0.stderr.take().unwrap()).read_line(&mut ready).unwrap();
+    let mut monitor_err = BufReader::new(monitor.0.stderr.take().unwrap());
+    monitor_err.read_line(&mut ready).unwrap();
     assert!(ready.contains("listening on"), "{ready}");
     // Read the monitor's output as it comes: a full pipe would stall it and the kernel
     // would drop frames from its socket's receive queue.
@@ -249,9 +250,23 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     let map = format!("{}={}", iface2(), iface());
     let play = Command::new("canplayer").args(["-I", log.to_str().unwrap(), &map]).output().unwrap();
     assert!(play.status.success(), "canplayer refused our log: {}", text(&play.stderr));
+    // The replay is over: give the monitor a moment for the last frames, then stop it
+    // (it would wait for --count frames, and a burst of commissioning frames can overflow
+    // its socket's queue in a slow guest: its stderr then says how many the kernel dropped).
+    std::thread::sleep(Duration::from_secs(2));
+    // (It may have ended by itself, having seen every frame.)
+    let _ = Command::new("kill").args(["-TERM", &monitor.0.id().to_string()]).status();
     let out = reader.join().unwrap();
+    let status = monitor.0.wait().unwrap();
+    let mut rest = String::new();
+    let _ = monitor_err.read_to_string(&mut rest);
     let decoded = out.lines().filter(|l| l.contains(" TPDO1: ")).count();
-    assert_eq!(decoded, tpdos, "every recorded TPDO replayed and decoded");
+    assert_eq!(
+        decoded,
+        tpdos,
+        "every recorded TPDO replayed and decoded; monitor {status}, stderr: {rest}\nstdout (head): {}",
+        out.lines().take(20).collect::<Vec<_>>().join("\n")
+    );
 }
 
 /// The paper's Fig. 7 over a real kernel's CAN: the drives (sim processes) in velocity
@@ -417,4 +432,41 @@ fn frames_dropped_in_the_kernel_are_counted() {
         assert_eq!(u64::from(received) + dropped, u64::from(sent));
         assert_eq!(reported, Some(dropped));
     });
+}
+
+/// The last line of a command's stdout, as JSON.
+fn last_json(out: &[u8]) -> serde_json::Value {
+    let text = text(out);
+    serde_json::from_str(text.lines().last().unwrap_or("")).unwrap_or_else(|e| panic!("{e}: {text}"))
+}
+
+/// `morphd bench sdo` against python-canopen's `sdo.upload`, the same simulated drive in
+/// the same guest: a benchmark, not a timed test (it fails only if either cannot run).
+/// The figures go to the lane's output (MORPHD_LANE_OUT/sdo-bench.txt) and stderr.
+#[test]
+fn sdo_round_trips_morphd_against_python_canopen() {
+    let python = std::env::var("MORPHD_PYTHON").expect("MORPHD_PYTHON (scripts/vcan-test.sh makes one)");
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = sim("1", dir.path());
+    let count = "2000";
+    let o = Command::new(exe())
+        .args(["bench", "sdo", "--config", lane_config(), "--bus", &iface(), "--node", "1", "--count", count])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let ours = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let o =
+        Command::new(python).arg(root.join("tests/peer/sdo_rate.py")).args([&iface(), "1", count]).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let theirs = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
+    let line = format!(
+        "SDO expedited reads of 0x1000, {count} each, same simulated drive: morphd bench sdo {ours:.0}/s, python-canopen sdo.upload {theirs:.0}/s, ratio {:.1} (goal 10)",
+        ours / theirs
+    );
+    eprintln!("{line}");
+    if let Ok(out) = std::env::var("MORPHD_LANE_OUT") {
+        std::fs::write(Path::new(&out).join("sdo-bench.txt"), format!("{line}\n")).unwrap();
+    }
+    assert!(ours > 0.0 && theirs > 0.0);
 }

@@ -19,6 +19,7 @@ use super::error::BusError;
 use super::handle::{BusHandle, RequestError};
 use super::link::{Input, Link, LinkEvent};
 use super::port::BusPort;
+use super::timer::Timer;
 use crate::canopen::heartbeat::HeartbeatRule;
 use crate::canopen::master::{Master, MasterEvent};
 use crate::canopen::nmt::NmtCommand;
@@ -57,9 +58,23 @@ pub(crate) enum Command {
 /// Starts the driver task of a bus. It ends when every handle is dropped or the
 /// in-process bus is gone; a failing interface is retried, not an end.
 pub fn spawn(port: BusPort, sdo: SdoConfig) -> (BusHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
+    spawn_with(port, sdo, Timer::Tokio)
+}
+
+/// As `spawn`, with the master's deadlines (SYNC, heartbeats, SDO timeouts) on a timerfd:
+/// microsecond-accurate SYNC periods in real time (`bus::timer`). Not on a paused clock.
+pub fn spawn_precise(port: BusPort, sdo: SdoConfig) -> (BusHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
+    spawn_with(port, sdo, Timer::precise())
+}
+
+fn spawn_with(
+    port: BusPort,
+    sdo: SdoConfig,
+    timer: Timer,
+) -> (BusHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
     let (tx, rx) = mpsc::unbounded_channel();
     let name = port.name().to_string();
-    let task = tokio::spawn(run(Link::new(port), Master::new(sdo), rx));
+    let task = tokio::spawn(run(Link::new(port), Master::new(sdo), rx, timer));
     (BusHandle::new(tx, name), task)
 }
 
@@ -109,6 +124,7 @@ async fn run(
     mut link: Link,
     mut master: Master,
     mut commands: mpsc::UnboundedReceiver<Command>,
+    mut timer: Timer,
 ) -> Result<(), BusError> {
     let mut out = Outlets { pending: HashMap::new(), subscribers: Vec::new(), taps: Vec::new() };
     let mut acks: Vec<oneshot::Sender<Result<(), RequestError>>> = Vec::new();
@@ -116,12 +132,6 @@ async fn run(
     let mut unsent: u64 = 0;
     loop {
         let deadline = master.poll_timeout().map(Instant::from_std);
-        let timer = async {
-            match deadline {
-                Some(d) => tokio::time::sleep_until(d).await,
-                None => std::future::pending::<()>().await,
-            }
-        };
         tokio::select! {
             received = link.recv() => match received {
                 Ok(Input::Frame(f)) => {
@@ -176,7 +186,7 @@ async fn run(
                     Command::Tap(tx) => out.taps.push(tx),
                 }
             }
-            () = timer => master.handle_timeout(now()),
+            () = timer.sleep_until(deadline) => master.handle_timeout(now()),
         }
         let mut failed = false;
         while let Some(f) = master.poll_transmit() {

@@ -26,6 +26,8 @@ struct Hub {
     bitrate: Option<u32>,
     free_at: Option<Instant>,
     frames: u64,
+    /// Worst-case bits of every frame sent (`frame_bits`).
+    bits: u64,
 }
 
 /// A bus that lives in this process. Cheap to clone: clones are the same bus.
@@ -44,7 +46,14 @@ impl MemoryBus {
     /// A bus with no timing: a frame arrives as soon as it is sent.
     pub fn new() -> Self {
         MemoryBus {
-            hub: Arc::new(Mutex::new(Hub { ports: Vec::new(), next_port: 0, bitrate: None, free_at: None, frames: 0 })),
+            hub: Arc::new(Mutex::new(Hub {
+                ports: Vec::new(),
+                next_port: 0,
+                bitrate: None,
+                free_at: None,
+                frames: 0,
+                bits: 0,
+            })),
         }
     }
 
@@ -71,9 +80,16 @@ impl MemoryBus {
         self.hub.lock().expect("hub").frames
     }
 
+    /// Their bits on the wire, worst-case stuffing (`frame_bits`), as the bit-rate model
+    /// counts them.
+    pub fn bits_sent(&self) -> u64 {
+        self.hub.lock().expect("hub").bits
+    }
+
     fn deliver(&self, from: u64, frame: Frame) {
         let mut hub = self.hub.lock().expect("hub");
         hub.frames += 1;
+        hub.bits += u64::from(frame_bits(frame.len()));
         // A member whose receiver is gone has left the bus; one whose link is down hears
         // nothing (like a SocketCAN interface that is down).
         hub.ports.retain(|(id, tx, down)| *id == from || *down.borrow() || tx.send(frame).is_ok());
@@ -213,6 +229,7 @@ mod tests {
         assert_eq!(c.recv().await.unwrap().raw_id(), 0x7FF);
         assert!(b.try_recv().is_none(), "the sender does not hear itself");
         assert_eq!(bus.frames_sent(), 101);
+        assert_eq!(bus.bits_sent(), 100 * u64::from(frame_bits(1)) + u64::from(frame_bits(0)));
     }
 
     #[tokio::test(start_paused = true)]

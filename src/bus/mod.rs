@@ -10,8 +10,9 @@ pub mod lock;
 pub mod memory;
 pub mod port;
 pub mod socketcan;
+pub mod timer;
 
-pub use driver::{Direction, Tapped, spawn};
+pub use driver::{Direction, Tapped, spawn, spawn_precise};
 pub use error::BusError;
 pub use handle::{BusHandle, RequestError};
 pub use link::{Link, LinkEvent};

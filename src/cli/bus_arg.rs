@@ -88,7 +88,17 @@ pub fn load_od(config: &Config) -> anyhow::Result<Arc<ObjectDictionary>> {
     }))
 }
 
+/// The runtime of the one-shot tools and the simulated drives (`sdo`, `nmt`,
+/// `commission`, `monitor`, `sim`, `bench sdo`): one thread. Every frame then goes
+/// port -> driver -> caller without a wake-up on another thread (measured in the vcan
+/// lane: a multi-thread runtime per process cost more than the protocol).
 pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the async runtime")
+}
+
+/// The daemon's runtime (`run`, `demo`, `bench cycle`): two workers, so the API, the
+/// supervisor and the bus driver do not wait for each other.
+pub fn daemon_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

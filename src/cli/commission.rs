@@ -48,7 +48,7 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
     let od = load_od(&config)?;
     runtime()?.block_on(async {
         let opened = args.bus.open(&config, &od, "commission")?;
-        let (h, _task) = crate::bus::spawn(opened.port, sdo_config(&config));
+        let (h, _task) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
         // SIGTERM/SIGINT: the transfer under way ends, nothing more is written, the
         // report says what was done, and the exit code is 4.
         let stop = Arc::new(AtomicBool::new(false));

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use super::ConfigArg;
-use super::bus_arg::{BusArg, load_od, runtime};
+use super::bus_arg::{BusArg, daemon_runtime, load_od};
 use super::commission::sdo_config;
 use super::run::{ListenArgs, interrupted, serve, summary};
 use crate::daemon::status::Mode;
@@ -26,6 +26,7 @@ pub struct DemoArgs {
     /// The flight case to push once the drives are up.
     #[arg(long, default_value_t = 19)]
     pub case: u32,
+    /// Record all bus traffic (candump log) and feedback/setpoints (CSV) into this folder.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
 }
@@ -40,12 +41,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
     {
         anyhow::bail!("--seconds {s} is not accepted: 0 < seconds <= 86400");
     }
-    runtime()?.block_on(async {
+    daemon_runtime()?.block_on(async {
         let listener = args.api.bind(&token).await?;
         let bus = BusArg { bus: Some(super::bus_arg::MEMORY_BUS.into()) };
         let opened = bus.open(&config, &od)?;
         println!("morphd demo: {} simulated EPOS2 drives on an in-process bus (no CAN hardware needed)", config.drives.len());
-        let (h, _driver) = crate::bus::spawn(opened.port, sdo_config(&config));
+        let (h, _driver) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
         let sup = supervisor::start(h, Arc::clone(&config), od, StartOptions { commission: true, record: args.record.clone(), stop: None }).await?;
         println!("commissioned and enabled; pushing flight case {}", args.case);
         sup.request(Request::Mode(Mode::FlightCase)).await?;

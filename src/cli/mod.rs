@@ -56,6 +56,13 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
 }
 
+impl Command {
+    /// A one-shot tool whose output goes to a terminal or a pipe (not a daemon).
+    pub fn prints_a_stream(&self) -> bool {
+        !matches!(self, Command::Run(_) | Command::Demo(_) | Command::Sim(_))
+    }
+}
+
 /// Options every subcommand that reads a configuration shares.
 #[derive(Debug, clap::Args)]
 pub struct ConfigArg {
@@ -98,5 +105,31 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Bench(args) => bench::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Simulate(args) => simulate::run(&args),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// clap's own consistency check of every subcommand (duplicate options, bad
+    /// defaults), which a release build does not run; and help text on every option.
+    #[test]
+    fn the_command_line_is_consistent_and_every_option_has_help() {
+        let cmd = super::Cli::command();
+        cmd.clone().debug_assert();
+        let mut missing = Vec::new();
+        fn walk(c: &clap::Command, path: &str, missing: &mut Vec<String>) {
+            for a in c.get_arguments() {
+                if a.get_help().is_none() && !matches!(a.get_id().as_str(), "help" | "version") {
+                    missing.push(format!("{path} --{}", a.get_id()));
+                }
+            }
+            for s in c.get_subcommands() {
+                walk(s, &format!("{path} {}", s.get_name()), missing);
+            }
+        }
+        walk(&cmd, "morphd", &mut missing);
+        assert!(missing.is_empty(), "options without help text: {missing:?}");
     }
 }

@@ -89,7 +89,10 @@ pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
                     seen += 1;
                 }
                 Input::Foreign(what) => writeln!(out, "(not CANopen) {what}")?,
-                Input::Link(ev) => eprintln!("monitor: {}", crate::daemon::status::describe_link(&ev)),
+                // Not eprintln!: a reader that closed stderr must not kill the monitor.
+                Input::Link(ev) => {
+                    let _ = writeln!(std::io::stderr(), "monitor: {}", crate::daemon::status::describe_link(&ev));
+                }
             }
         }
         Ok(ExitCode::SUCCESS)

@@ -23,6 +23,7 @@ pub struct NmtArgs {
     pub config: ConfigArg,
     #[command(flatten)]
     pub bus: MasterBusArg,
+    /// The NMT command to send.
     pub command: NmtVerb,
     /// Only this node (1..=127); default: every node (broadcast).
     #[arg(long, value_parser = parse_node)]
@@ -41,7 +42,7 @@ pub fn run(args: &NmtArgs) -> anyhow::Result<ExitCode> {
     };
     runtime()?.block_on(async {
         let opened = args.bus.open(&config, &od, "nmt")?;
-        let (h, _task) = crate::bus::spawn(opened.port, SdoConfig::default());
+        let (h, _task) = crate::bus::spawn_precise(opened.port, SdoConfig::default());
         h.nmt(command, args.node).await?;
         match args.node {
             Some(n) => println!("NMT {command} sent to node {n} on {}", opened.name),

@@ -21,6 +21,7 @@ pub struct OdArgs {
 pub enum OdAction {
     /// Load each file as morphd would: objects, entries, warnings, errors (exit 1 on any error).
     Check {
+        /// EDS or DCF files to vet.
         #[arg(required = true, value_name = "FILE")]
         files: Vec<PathBuf>,
         /// One JSON array, one element per file.
@@ -29,8 +30,9 @@ pub enum OdAction {
     },
     /// Print one object, or one entry (INDEX:SUB), as morphd understands it.
     Show {
+        /// The EDS or DCF file.
         file: PathBuf,
-        /// 0x60FB, 0x60FB:1 or 24827:1 (hexadecimal with 0x, else decimal).
+        /// 0x60FB, 60FB or 60FB:1 (hexadecimal, as in the EDS).
         #[arg(value_name = "INDEX[:SUB]")]
         at: String,
     },
@@ -184,13 +186,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn index_and_sub_in_either_radix() {
+    fn index_and_sub_are_hexadecimal_as_in_the_eds() {
         assert_eq!(parse_at("0x60FB:1").unwrap(), (0x60FB, Some(1)));
-        assert_eq!(parse_at("24827").unwrap(), (0x60FB, None));
+        assert_eq!(parse_at("60FB").unwrap(), (0x60FB, None));
         // The whole chain, as main prints it.
         let chain = |at| format!("{:#}", parse_at(at).unwrap_err());
-        assert!(chain("0x1FFFF").contains("accepted 0x0000..=0xFFFF"), "{}", chain("0x1FFFF"));
-        assert!(chain("0x6040:300").contains("accepted 0..=255"), "{}", chain("0x6040:300"));
+        assert!(chain("24827").contains("an object index is hexadecimal"), "{}", chain("24827"));
+        assert!(chain("0x1FFFF").contains("an object index is hexadecimal"), "{}", chain("0x1FFFF"));
+        assert!(chain("0x6040:300").contains("ambiguous"), "{}", chain("0x6040:300"));
         assert!(parse_at("x:1").is_err());
     }
 }

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Context;
 
 use super::ConfigArg;
-use super::bus_arg::{MasterBusArg, load_od, runtime};
+use super::bus_arg::{MasterBusArg, daemon_runtime, load_od};
 use super::commission::sdo_config;
 use crate::api::{self, ApiState};
 use crate::daemon::status::Status;
@@ -161,10 +161,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let od = load_od(&config)?;
     let token = api::token(&config).map_err(|e| anyhow::anyhow!(e))?;
     api::check_listen(&args.api.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
-    runtime()?.block_on(async {
+    daemon_runtime()?.block_on(async {
         let listener = args.api.bind(&token).await?;
         let opened = args.bus.open(&config, &od, "run")?;
-        let (h, _driver) = crate::bus::spawn(opened.port, sdo_config(&config));
+        let (h, _driver) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
         // A signal during the start-up commissioning: the transfer under way ends,
         // nothing more is written, the report is printed, exit 4 (as `morphd commission`).
         let stop = Arc::new(AtomicBool::new(false));

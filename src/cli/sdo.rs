@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use super::ConfigArg;
 use super::bus_arg::{MasterBusArg, load_od, parse_node, runtime};
 use crate::canopen::{NodeId, ObjectIndex};
-use crate::od::{DataType, Value, value::parse_integer};
+use crate::od::{DataType, Value};
 
 #[derive(Debug, clap::Args)]
 pub struct SdoArgs {
@@ -29,18 +29,60 @@ pub struct SdoArgs {
 #[derive(Debug, clap::Subcommand)]
 pub enum SdoOp {
     /// Read INDEX SUB; TYPE (u8, i16, u32, str, ...) defaults to the EDS's.
-    Read { index: String, sub: String, r#type: Option<String> },
+    Read {
+        /// The object's index, hexadecimal as every CANopen tool writes it: 1000 or 0x1000.
+        index: String,
+        /// The sub-index, hexadecimal: 0..9, or 0x0A.. (10 alone is ambiguous: write 0x10 or 0x0A).
+        sub: String,
+        /// The data type (u8, u16, u32, i8, i16, i32, str, ...); default: the EDS's.
+        r#type: Option<String>,
+    },
     /// Write VALUE as TYPE to INDEX SUB; checked against the EDS limits when the object is there.
-    Write { index: String, sub: String, r#type: String, value: String },
+    Write {
+        /// The object's index, hexadecimal: 60F6 or 0x60F6.
+        index: String,
+        /// The sub-index, hexadecimal: 0..9, or 0x0A...
+        sub: String,
+        /// The data type (u8, u16, u32, i8, i16, i32, str, ...).
+        r#type: String,
+        /// The value: decimal, or hexadecimal with 0x (a number, not an index).
+        value: String,
+    },
 }
 
-/// INDEX and SUB from the command line, each decimal or 0x-hexadecimal, range-checked.
+/// INDEX and SUB from the command line, hexadecimal as every CANopen tool and EDS file
+/// writes them: INDEX as 0x1000 or four hex digits (1000 means 0x1000, never decimal);
+/// SUB as 0x.. or one digit 0..9. Other forms are refused with a hint, not guessed.
+fn hex(s: &str) -> Option<&str> {
+    s.strip_prefix("0x").or_else(|| s.strip_prefix("0X"))
+}
+
 pub(super) fn object(index: &str, sub: &str) -> anyhow::Result<ObjectIndex> {
-    let i = parse_integer(index).with_context(|| format!("INDEX {index:?}"))?;
-    let s = parse_integer(sub).with_context(|| format!("SUB {sub:?}"))?;
-    let i =
-        u16::try_from(i).map_err(|_| anyhow::anyhow!("INDEX {index:?} is out of range: accepted 0x0000..=0xFFFF"))?;
-    let s = u8::try_from(s).map_err(|_| anyhow::anyhow!("SUB {sub:?} is out of range: accepted 0..=255"))?;
+    let i = match hex(index) {
+        Some(h) if !h.is_empty() && h.len() <= 4 && h.chars().all(|c| c.is_ascii_hexdigit()) => {
+            u16::from_str_radix(h, 16).expect("checked")
+        }
+        None if index.len() == 4 && index.chars().all(|c| c.is_ascii_hexdigit()) => {
+            u16::from_str_radix(index, 16).expect("checked")
+        }
+        _ => bail!(
+            "INDEX {index:?} is not accepted: an object index is hexadecimal, as 0x1018 or 1018 (four hex digits; 1000 means 0x1000)"
+        ),
+    };
+    let s = match hex(sub) {
+        Some(h) if !h.is_empty() && h.len() <= 2 && h.chars().all(|c| c.is_ascii_hexdigit()) => {
+            u8::from_str_radix(h, 16).expect("checked")
+        }
+        None if sub.len() == 1 && sub.chars().all(|c| c.is_ascii_digit()) => sub.parse().expect("checked"),
+        // 01..09 read the same either way.
+        None if sub.len() <= 3 && sub.parse::<u8>().ok().is_some_and(|d| d < 10) => sub.parse().expect("checked"),
+        None if !sub.is_empty() && sub.chars().all(|c| c.is_ascii_hexdigit()) && sub.len() <= 3 => {
+            let alt = u8::from_str_radix(sub, 16).ok().map(|h| format!(" or 0x{h:02X} ({h})")).unwrap_or_default();
+            let dec = sub.parse::<u8>().ok().map(|d| format!("0x{d:02X} ({d})")).unwrap_or_else(|| "0x..".into());
+            bail!("SUB {sub:?} is ambiguous: write {dec}{alt}; sub-indices are hexadecimal with 0x above 9")
+        }
+        _ => bail!("SUB {sub:?} is not accepted: a sub-index is 0..9 or hexadecimal 0x00..=0xFF"),
+    };
     Ok(ObjectIndex::new(i, s))
 }
 
@@ -63,7 +105,7 @@ pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {
     let rt = runtime()?;
     rt.block_on(async {
         let opened = args.bus.open(&config, &od, "sdo")?;
-        let (h, _task) = crate::bus::spawn(opened.port, super::commission::sdo_config(&config));
+        let (h, _task) = crate::bus::spawn_precise(opened.port, super::commission::sdo_config(&config));
         let node = args.node;
         match &args.op {
             SdoOp::Read { index, sub, r#type } => {
@@ -123,4 +165,29 @@ pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {
         }
         Ok(ExitCode::SUCCESS)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::object;
+
+    #[test]
+    fn indices_are_hexadecimal_and_ambiguous_forms_are_refused_with_a_hint() {
+        assert_eq!(object("1000", "0").unwrap(), crate::canopen::ObjectIndex::new(0x1000, 0));
+        assert_eq!(object("0x60F9", "1").unwrap(), crate::canopen::ObjectIndex::new(0x60F9, 1));
+        assert_eq!(object("60f9", "0x0A").unwrap(), crate::canopen::ObjectIndex::new(0x60F9, 10));
+        let e = object("4096", "0").unwrap();
+        assert_eq!(e, crate::canopen::ObjectIndex::new(0x4096, 0), "four digits are hex");
+        for bad in ["100", "10000", "0x", "0x12345", "x1000", "1000h", ""] {
+            let e = object(bad, "0").unwrap_err().to_string();
+            assert!(e.contains("hexadecimal, as 0x1018 or 1018"), "{bad}: {e}");
+        }
+        let e = object("1018", "10").unwrap_err().to_string();
+        assert!(e.contains("ambiguous: write 0x0A (10) or 0x10 (16)"), "{e}");
+        let e = object("1018", "1A").unwrap_err().to_string();
+        assert!(e.contains("ambiguous: write 0x.. or 0x1A (26)"), "{e}");
+        assert_eq!(object("1018", "01").unwrap(), crate::canopen::ObjectIndex::new(0x1018, 1), "01 reads the same");
+        assert!(object("1018", "-1").is_err());
+        assert!(object("1018", "0x100").is_err());
+    }
 }

@@ -32,14 +32,17 @@ pub enum Model {
 
 #[derive(Debug, clap::Args)]
 pub struct SimulateArgs {
+    /// What to simulate.
     pub kind: Kind,
     /// Which model runs.
     #[arg(long, value_enum, default_value_t = Model::Epos2)]
     pub model: Model,
     #[command(flatten)]
     pub config: ConfigArg,
+    /// The time series, one row per sample.
     #[arg(long, value_name = "FILE")]
     pub csv: PathBuf,
+    /// The plot.
     #[arg(long, value_name = "FILE")]
     pub svg: PathBuf,
     /// Length of the run in seconds (default: 10 for a step, 40 for the ramps).

@@ -353,8 +353,13 @@ impl Shell {
         *self.status.lock().expect("status") = self.core.status();
     }
 
+    /// The reply goes after the actions ran and the status is published: whoever hears
+    /// "done" and then reads the status sees what the request did (and an E-stop's
+    /// frames are on the bus when its reply is).
     async fn request(&mut self, r: Request, reply: Reply) {
-        match self.core.handle_request(r, now()) {
+        let result = self.core.handle_request(r, now());
+        self.drain().await;
+        match result {
             Ok(Admitted::Done) => {
                 let _ = reply.send(Ok(self.core.mode()));
             }
@@ -363,7 +368,6 @@ impl Shell {
                 let _ = reply.send(Err(e));
             }
         }
-        self.drain().await;
     }
 
     async fn stop(

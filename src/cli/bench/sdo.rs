@@ -3,40 +3,33 @@
 use std::process::ExitCode;
 use std::time::Instant;
 
-use super::ConfigArg;
-use super::bus_arg::{MasterBusArg, load_od, parse_node, runtime};
 use crate::canopen::NodeId;
 use crate::canopen::sdo::SdoConfig;
-
-#[derive(Debug, clap::Subcommand)]
-pub enum BenchWhat {
-    /// Sequential expedited SDO reads of 0x1000:00; prints round trips per second.
-    Sdo {
-        #[command(flatten)]
-        config: ConfigArg,
-        #[command(flatten)]
-        bus: MasterBusArg,
-        #[arg(long, value_parser = parse_node)]
-        node: NodeId,
-        #[arg(long, default_value_t = 1000)]
-        count: u32,
-    },
-}
+use crate::cli::ConfigArg;
+use crate::cli::bus_arg::{MasterBusArg, load_od, parse_node, runtime};
 
 #[derive(Debug, clap::Args)]
-pub struct BenchArgs {
-    #[command(subcommand)]
-    pub what: BenchWhat,
+pub struct SdoArgs {
+    #[command(flatten)]
+    config: ConfigArg,
+    #[command(flatten)]
+    bus: MasterBusArg,
+    /// The drive to read from.
+    #[arg(long, value_parser = parse_node)]
+    node: NodeId,
+    /// How many reads (after one warm-up read).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(1..))]
+    count: u32,
 }
 
-pub fn run(args: &BenchArgs) -> anyhow::Result<ExitCode> {
-    let BenchWhat::Sdo { config, bus, node, count } = &args.what;
-    let config = crate::config::load_or_builtin(config.config.as_deref())?;
+pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {
+    let SdoArgs { config, bus, node, count } = args;
+    let config = config.load()?;
     let od = load_od(&config)?;
     runtime()?.block_on(async {
         let opened = bus.open(&config, &od, "bench")?;
         let sdo = SdoConfig { timeout: config.network.sdo_timeout, upload_retries: 0, ..SdoConfig::default() };
-        let (h, _task) = crate::bus::spawn(opened.port, sdo);
+        let (h, _task) = crate::bus::spawn_precise(opened.port, sdo);
         let at = crate::od::objects::DEVICE_TYPE;
         h.upload(*node, at).await?; // warm-up; also fails fast when the node is absent
         let t0 = Instant::now();

@@ -1,0 +1,32 @@
+"""python-canopen's SDO upload rate, for the lane's comparison with `morphd bench sdo`.
+
+Usage: sdo_rate.py IFACE NODE COUNT
+Reads 0x1000:00 COUNT times (after one warm-up read) with node.sdo.upload and prints one
+JSON line: {"round_trips_per_s": X}.
+"""
+import json
+import sys
+import time
+
+import canopen
+
+
+def main():
+    iface, node_id, count = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    net = canopen.Network()
+    net.connect(interface="socketcan", channel=iface)
+    try:
+        node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
+        net.add_node(node)
+        node.sdo.RESPONSE_TIMEOUT = 2.0
+        node.sdo.upload(0x1000, 0)
+        t0 = time.perf_counter()
+        for _ in range(count):
+            node.sdo.upload(0x1000, 0)
+        dt = time.perf_counter() - t0
+        print(json.dumps({"round_trips_per_s": count / dt}))
+    finally:
+        net.disconnect()
+
+
+main()
