@@ -4,13 +4,22 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
+/// The log: MORPHD_LOG, else RUST_LOG, else `info`; text or JSON lines on stderr.
+fn init_log(format: morphd::cli::LogFormat) {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_env("MORPHD_LOG")
+        .or_else(|_| EnvFilter::try_from_default_env())
+        .unwrap_or_else(|_| EnvFilter::new("info"));
+    let log = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    match format {
+        morphd::cli::LogFormat::Json => log.json().with_current_span(false).init(),
+        morphd::cli::LogFormat::Text => log.with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())).init(),
+    }
+}
+
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("MORPHD_LOG").unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
     let cli = morphd::cli::Cli::parse();
+    init_log(cli.log_format);
     if cli.command.prints_a_stream() {
         // `morphd monitor | head`, `morphd gains | head -3`: a reader that has gone ends
         // the tool quietly, as every Unix filter (Rust ignores SIGPIPE, so println! would

@@ -401,3 +401,27 @@ fn a_closed_pipe_ends_a_tool_quietly() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(o.status.signal(), Some(13), "ended by SIGPIPE: {:?} {stderr}", o.status);
 }
+
+/// `--log-format json` and MORPHD_LOG: one JSON object per log line, the commissioning
+/// engineer's debug events (every object written) among them.
+#[test]
+fn logs_as_json_lines_at_the_level_morphd_log_asks() {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_morphd"))
+        .args(["--log-format", "json", "commission", "--bus", "mem", "--nodes", "1"])
+        .env("MORPHD_LOG", "morphd=debug")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", err(&o));
+    let lines: Vec<serde_json::Value> =
+        err(&o).lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}"))).collect();
+    assert!(lines.iter().all(|l| l["level"].is_string() && l["fields"]["message"].is_string()), "{lines:?}");
+    let writes = lines
+        .iter()
+        .filter(|l| l["level"] == "DEBUG" && l["fields"]["message"].as_str().unwrap().starts_with("wrote 0x"))
+        .count();
+    assert!(writes > 20, "every write is a debug event: {writes}");
+    // At the default level, no debug lines.
+    let o = morphd(&["--log-format", "json", "commission", "--bus", "mem", "--nodes", "1"]);
+    assert!(o.status.success());
+    assert!(!err(&o).contains("\"DEBUG\""), "{}", err(&o));
+}

@@ -98,9 +98,12 @@ impl Outlets {
     }
 
     fn event(&mut self, ev: MasterEvent) {
-        if let MasterEvent::Sdo { completion, .. } = &ev
+        if let MasterEvent::Sdo { node, completion } = &ev
             && let Some(reply) = self.pending.remove(&completion.id)
         {
+            if let Err(e) = &completion.result {
+                tracing::debug!(%node, "SDO {}: {e}", completion.object);
+            }
             let _ = reply.send(completion.result.clone().map_err(RequestError::from));
             return;
         }
@@ -135,6 +138,7 @@ async fn run(
         tokio::select! {
             received = link.recv() => match received {
                 Ok(Input::Frame(f)) => {
+                    tracing::trace!(bus = link.name(), "rx {f}");
                     out.tap(Direction::Rx, f);
                     master.handle_frame(f, now());
                 }
@@ -165,6 +169,7 @@ async fn run(
                         let _ = reply.send(Err(bus_down(&link)));
                     }
                     Command::Sdo { node, request, reply } => {
+                        tracing::trace!(bus = link.name(), %node, "SDO request {request:?}");
                         let id = master.sdo(node, request, t);
                         out.pending.insert(id, reply);
                     }
@@ -195,7 +200,10 @@ async fn run(
                 continue;
             }
             match link.send(f).await {
-                Ok(()) => out.tap(Direction::Tx, f),
+                Ok(()) => {
+                    tracing::trace!(bus = link.name(), "tx {f}");
+                    out.tap(Direction::Tx, f);
+                }
                 Err(BusError::Closed) => return Ok(()),
                 Err(_) => {
                     failed = true;

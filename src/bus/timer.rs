@@ -15,10 +15,10 @@ use tokio::time::Instant;
 pub enum Timer {
     /// tokio's timer (1 ms resolution; follows a paused test clock).
     Tokio,
-    /// A timerfd (real time only), and the deadline it is armed for: re-armed only when
-    /// the deadline changes (the driver asks once per frame; a syscall each time would be
-    /// the most expensive part of a round trip in an emulated guest).
-    Precise(AsyncFd<OwnedFd>, Option<Instant>),
+    /// A timerfd (real time only), armed at every wait. (Re-arming only when the deadline
+    /// changed was tried: in the vcan lane it cut SDO round trips from 2,000/s to 320/s,
+    /// for a reason not found; the simple way stays.)
+    Precise(AsyncFd<OwnedFd>),
 }
 
 fn monotonic_now() -> Duration {
@@ -42,7 +42,7 @@ impl Timer {
         // SAFETY: the OwnedFd keeps the descriptor open and the same until the AsyncFd
         // (its owner) is dropped.
         match unsafe { AsyncFd::register(owned) } {
-            Ok(a) => Timer::Precise(a, None),
+            Ok(a) => Timer::Precise(a),
             Err(e) => {
                 tracing::warn!("timerfd not usable ({e}): the bus driver uses tokio's 1 ms timer");
                 Timer::Tokio
@@ -55,29 +55,22 @@ impl Timer {
         let Some(deadline) = deadline else { return std::future::pending().await };
         match self {
             Timer::Tokio => tokio::time::sleep_until(deadline).await,
-            Timer::Precise(fd, armed) => {
+            Timer::Precise(fd) => {
                 let wait = deadline.saturating_duration_since(Instant::now());
                 if wait.is_zero() {
                     return;
                 }
-                if *armed != Some(deadline) {
-                    let at = monotonic_now() + wait;
-                    let spec = libc::itimerspec {
-                        it_interval: libc::timespec { tv_sec: 0, tv_nsec: 0 },
-                        it_value: libc::timespec {
-                            tv_sec: at.as_secs() as libc::time_t,
-                            tv_nsec: at.subsec_nanos() as _,
-                        },
-                    };
-                    // SAFETY: a timerfd we own; a valid itimerspec.
-                    let r = unsafe {
-                        libc::timerfd_settime(fd.as_raw_fd(), libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut())
-                    };
-                    if r != 0 {
-                        *armed = None;
-                        return tokio::time::sleep_until(deadline).await;
-                    }
-                    *armed = Some(deadline);
+                let at = monotonic_now() + wait;
+                let spec = libc::itimerspec {
+                    it_interval: libc::timespec { tv_sec: 0, tv_nsec: 0 },
+                    it_value: libc::timespec { tv_sec: at.as_secs() as libc::time_t, tv_nsec: at.subsec_nanos() as _ },
+                };
+                // SAFETY: a timerfd we own; a valid itimerspec.
+                let r = unsafe {
+                    libc::timerfd_settime(fd.as_raw_fd(), libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut())
+                };
+                if r != 0 {
+                    return tokio::time::sleep_until(deadline).await;
                 }
                 loop {
                     let Ok(mut guard) = fd.readable().await else {
@@ -88,7 +81,6 @@ impl Timer {
                     let n =
                         unsafe { libc::read(fd.as_raw_fd(), (&mut expirations as *mut u64).cast(), size_of::<u64>()) };
                     if n == size_of::<u64>() as isize {
-                        *armed = None;
                         return;
                     }
                     guard.clear_ready();
@@ -105,7 +97,7 @@ mod tests {
     #[tokio::test]
     async fn a_precise_timer_wakes_within_a_fraction_of_a_millisecond() {
         let mut t = Timer::precise();
-        assert!(matches!(t, Timer::Precise(..)));
+        assert!(matches!(t, Timer::Precise(_)));
         let mut late = Vec::new();
         for _ in 0..50 {
             let d = Instant::now() + Duration::from_micros(700);

@@ -26,8 +26,19 @@ use clap::{Parser, Subcommand};
     about = "Commission and supervise the four EPOS2 drives of a morphing wing over CANopen"
 )]
 pub struct Cli {
+    /// How log lines (stderr) are written: `text` for people, `json` (one object per
+    /// line) for a log collector. The level comes from MORPHD_LOG (or RUST_LOG), e.g.
+    /// `MORPHD_LOG=debug` or `MORPHD_LOG=morphd::canopen=trace`; default `info`.
+    #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
     #[command(subcommand)]
     pub command: Command,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
 }
 
 #[derive(Debug, Subcommand)]

@@ -209,10 +209,15 @@ impl Job<'_> {
     }
 
     async fn read(&self, at: ObjectIndex) -> Result<Value, RequestError> {
-        match self.od.entry(at) {
+        let r = match self.od.entry(at) {
             Some(e) => self.h.read_entry(self.node, e).await,
             None => self.h.read(self.node, at, DataType::Unsigned32).await,
+        };
+        match &r {
+            Ok(v) => tracing::debug!(node = %self.node, "read {at} = {v}"),
+            Err(e) => tracing::debug!(node = %self.node, "read {at} failed: {e}"),
         }
+        r
     }
 
     /// Err when a signal asked to stop: says where, what was written and what was not.
@@ -230,10 +235,15 @@ impl Job<'_> {
     }
 
     async fn write(&self, at: ObjectIndex, v: &Value) -> Result<(), RequestError> {
-        match self.od.entry(at) {
+        let r = match self.od.entry(at) {
             Some(e) => self.h.write_entry(self.node, e, v).await,
             None => self.h.write(self.node, at, v, DataType::Unsigned32).await,
+        };
+        match &r {
+            Ok(()) => tracing::debug!(node = %self.node, "wrote {at} := {v}"),
+            Err(e) => tracing::debug!(node = %self.node, "writing {at} := {v} failed: {e}"),
         }
+        r
     }
 
     /// An EPOS2 takes motor and sensor data only with its power stage off: a drive that is
