@@ -308,3 +308,52 @@ async fn events_are_pushed_and_history_covers_the_last_seconds() {
         assert_eq!(code, StatusCode::BAD_REQUEST, "{bad}: {e}");
     }
 }
+
+/// `/metrics` parses as Prometheus text (prometheus-parse, an independent parser) and
+/// counts what happened: frames by class, SDO requests of the commissioning, setpoints
+/// accepted and refused, each drive's feedback age.
+#[tokio::test(start_paused = true)]
+async fn metrics_parse_as_prometheus_text_and_count_what_happened() {
+    let sup = daemon().await;
+    let app = api::router(ApiState::new(sup.clone(), None));
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    assert_eq!(
+        call(&app, "POST", "/api/setpoint", Some(r#"{"dy_mm": [0.5, 0.4, 0.5, 0.4]}"#), None).await.0,
+        StatusCode::OK
+    );
+    assert_eq!(
+        call(&app, "POST", "/api/setpoint", Some(r#"{"dy_mm": [9, 0, 0, 0]}"#), None).await.0,
+        StatusCode::BAD_REQUEST
+    );
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    let req = Request::builder().uri("/metrics").header("host", "127.0.0.1:8080").body(Body::empty()).unwrap();
+    let res = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(res.status(), StatusCode::OK);
+    assert!(res.headers()["content-type"].to_str().unwrap().starts_with("text/plain; version=0.0.4"));
+    let text = String::from_utf8(res.into_body().collect().await.unwrap().to_bytes().to_vec()).unwrap();
+    let lines = text.lines().map(|l| Ok(l.to_string()));
+    let scrape = prometheus_parse::Scrape::parse(lines).expect("valid Prometheus text");
+    let value = |name: &str, labels: &[(&str, &str)]| -> f64 {
+        let s = scrape
+            .samples
+            .iter()
+            .find(|s| s.metric == name && labels.iter().all(|(k, v)| s.labels.get(k) == Some(*v)))
+            .unwrap_or_else(|| panic!("{name} {labels:?} not in:\n{text}"));
+        match s.value {
+            prometheus_parse::Value::Counter(v)
+            | prometheus_parse::Value::Gauge(v)
+            | prometheus_parse::Value::Untyped(v) => v,
+            _ => panic!("{name}: {:?}", s.value),
+        }
+    };
+    assert!(value("morphd_sdo_requests_total", &[]) > 100.0, "the commissioning's SDO requests");
+    assert!(value("morphd_frames_total", &[("class", "tpdo"), ("direction", "rx")]) > 100.0);
+    assert!(value("morphd_frames_total", &[("class", "sync"), ("direction", "tx")]) > 10.0);
+    assert_eq!(value("morphd_setpoints_total", &[("result", "accepted")]), 1.0);
+    assert_eq!(value("morphd_setpoints_total", &[("result", "refused")]), 1.0);
+    let age = value("morphd_feedback_age_seconds", &[("node", "1")]);
+    assert!((0.0..0.05).contains(&age), "fresh feedback: {age}");
+    assert_eq!(value("morphd_bus_up", &[]), 1.0);
+    assert_eq!(value("morphd_mode", &[("mode", "manual")]), 1.0);
+    assert_eq!(value("morphd_sdo_timeouts_total", &[]), 0.0);
+}

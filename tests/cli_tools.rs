@@ -72,10 +72,15 @@ fn monitor_replays_a_candump_log_and_reports_bad_lines() {
     let text = out(&o);
     assert!(text.contains("read 0x60F6:01 Current Regulator P-Gain = 67 01"), "{text}");
     assert!(text.contains("following error"), "{text}");
-    std::fs::write(&log, "(1.000000) vcan0 601#40F6600100000000\n(1.000100) vcan0 58#4B\n").unwrap();
+    // A foreign line and a last line cut short (a recording that ran out of disk): both
+    // skipped and counted, with file:line; the records around them are replayed.
+    std::fs::write(&log, "(1.000000) vcan0 601#40F6600100000000\nnot a candump line\n(1.000200) vcan0 081#1186200000000000\n(1.000300) vcan0 18").unwrap();
     let o = morphd(&["monitor", "--replay", log.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(err(&o).contains("run.log:2:"), "{}", err(&o));
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(out(&o).contains("following error"), "{}", out(&o));
+    let e = err(&o);
+    assert!(e.contains("2 frames replayed") && e.contains("2 line(s) skipped"), "{e}");
+    assert!(e.contains("run.log:2: ") && e.contains("run.log:4: "), "{e}");
 }
 
 #[test]

@@ -549,3 +549,36 @@ async fn a_rebooted_drive_is_re_referenced_from_its_lvdt_and_moves_in_the_skin_f
     r.sup.request(Request::Setpoint(vec![0.3; 4])).await.unwrap();
     wait_for(&r.sup, 20.0, |s| lvdt_within(s, &[0.3; 4], 0.05)).await;
 }
+
+/// Two runs recorded into one folder: the second goes into a run folder of its own (the
+/// first is untouched); each has meta.json, and bus.log starts with the commissioning
+/// (identity reads and writes: SDO frames to and from every drive).
+#[tokio::test(start_paused = true)]
+async fn two_recordings_into_one_folder_never_overwrite_and_include_the_commissioning() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = rig_with(morphd::config::builtin(), Some(dir.path().to_path_buf())).await;
+    assert_eq!(first.sup.recording_dir.as_deref(), Some(dir.path()));
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    first.sup.shutdown().await;
+    let first_log = std::fs::read_to_string(dir.path().join("bus.log")).unwrap();
+    let second = rig_with(morphd::config::builtin(), Some(dir.path().to_path_buf())).await;
+    let run = second.sup.recording_dir.clone().unwrap();
+    assert_ne!(run, dir.path());
+    assert!(run.starts_with(dir.path()) && run.file_name().unwrap().to_str().unwrap().starts_with("run-"), "{run:?}");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    second.sup.shutdown().await;
+    assert_eq!(std::fs::read_to_string(dir.path().join("bus.log")).unwrap(), first_log, "the first is untouched");
+    for d in [dir.path().to_path_buf(), run] {
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("meta.json")).unwrap()).unwrap();
+        assert_eq!(meta["strategy"], "drive_position");
+        let log = std::fs::read_to_string(d.join("bus.log")).unwrap();
+        let records = morphd::bus::candump::read_all(log.as_bytes(), "bus.log").unwrap();
+        for node in 1..=4u16 {
+            let to = records.iter().position(|r| r.frame.raw_id() == 0x600 + node).expect("SDO requests recorded");
+            let from = records.iter().filter(|r| r.frame.raw_id() == 0x580 + node).count();
+            let first_tpdo = records.iter().position(|r| r.frame.raw_id() == 0x180 + node).unwrap();
+            assert!(to < first_tpdo && from > 20, "node {node}: the commissioning comes first and is all there");
+        }
+    }
+}

@@ -4,6 +4,7 @@
 //! defences every request passes first (Host, Origin, JSON on every POST).
 
 pub mod guard;
+pub mod metrics;
 pub mod server;
 
 use axum::extract::rejection::JsonRejection;
@@ -169,6 +170,11 @@ async fn history(
     Ok(Json(json!({ "period_s": crate::daemon::history::PERIOD.as_secs_f64(), "samples": samples })))
 }
 
+async fn prometheus(State(s): State<ApiState>) -> impl IntoResponse {
+    let text = metrics::render(&s.sup.status(), &s.sup.bus.counters());
+    ([(axum::http::header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], text)
+}
+
 async fn flight_cases(State(s): State<ApiState>) -> Json<crate::daemon::flight_cases::FlightCaseTable> {
     Json((*s.sup.table).clone())
 }
@@ -241,14 +247,14 @@ async fn authorize(
 async fn method_not_allowed(method: Method, uri: axum::http::Uri) -> ApiError {
     let path = uri.path();
     let allowed = match path {
-        "/" | "/api/status" | "/api/flight-cases" | "/api/events" | "/api/history" => "GET (or HEAD)",
+        "/" | "/api/status" | "/api/flight-cases" | "/api/events" | "/api/history" | "/metrics" => "GET (or HEAD)",
         _ => "POST",
     };
     ApiError(StatusCode::METHOD_NOT_ALLOWED, format!("{method} is not taken by {path}: it takes {allowed}"))
 }
 
 async fn not_found() -> ApiError {
-    ApiError(StatusCode::NOT_FOUND, "no such endpoint; see GET /api/status, GET /api/events, GET /api/history, GET /api/flight-cases, POST /api/flight-case, /api/setpoint, /api/mode, /api/estop, /api/reset, /api/rereference".into())
+    ApiError(StatusCode::NOT_FOUND, "no such endpoint; see GET /metrics, GET /api/status, GET /api/events, GET /api/history, GET /api/flight-cases, POST /api/flight-case, /api/setpoint, /api/mode, /api/estop, /api/reset, /api/rereference".into())
 }
 
 pub fn router(state: ApiState) -> Router {
@@ -258,6 +264,7 @@ pub fn router(state: ApiState) -> Router {
         .route("/api/flight-cases", get(flight_cases))
         .route("/api/events", get(events))
         .route("/api/history", get(history))
+        .route("/metrics", get(prometheus))
         .route("/api/flight-case", post(flight_case))
         .route("/api/setpoint", post(setpoint))
         .route("/api/mode", post(mode))

@@ -19,6 +19,7 @@ use super::error::BusError;
 use super::handle::{BusHandle, RequestError};
 use super::link::{Input, Link, LinkEvent};
 use super::port::BusPort;
+use super::stats::SharedCounters;
 use super::timer::Timer;
 use crate::canopen::heartbeat::HeartbeatRule;
 use crate::canopen::master::{Master, MasterEvent};
@@ -74,8 +75,9 @@ fn spawn_with(
 ) -> (BusHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
     let (tx, rx) = mpsc::unbounded_channel();
     let name = port.name().to_string();
-    let task = tokio::spawn(run(Link::new(port), Master::new(sdo), rx, timer));
-    (BusHandle::new(tx, name), task)
+    let stats = SharedCounters::default();
+    let task = tokio::spawn(run(Link::new(port), Master::new(sdo), rx, timer, std::sync::Arc::clone(&stats)));
+    (BusHandle::new(tx, name, stats), task)
 }
 
 fn now() -> std::time::Instant {
@@ -128,6 +130,7 @@ async fn run(
     mut master: Master,
     mut commands: mpsc::UnboundedReceiver<Command>,
     mut timer: Timer,
+    stats: SharedCounters,
 ) -> Result<(), BusError> {
     let mut out = Outlets { pending: HashMap::new(), subscribers: Vec::new(), taps: Vec::new() };
     let mut acks: Vec<oneshot::Sender<Result<(), RequestError>>> = Vec::new();
@@ -139,10 +142,14 @@ async fn run(
             received = link.recv() => match received {
                 Ok(Input::Frame(f)) => {
                     tracing::trace!(bus = link.name(), "rx {f}");
+                    stats.lock().expect("stats").frame(&f, false, Instant::now().into_std());
                     out.tap(Direction::Rx, f);
                     master.handle_frame(f, now());
                 }
-                Ok(Input::Foreign(what)) => tracing::warn!(bus = link.name(), "ignored a frame CANopen does not use: {what}"),
+                Ok(Input::Foreign(what)) => {
+                    stats.lock().expect("stats").foreign();
+                    tracing::debug!(bus = link.name(), "ignored a frame CANopen does not use: {what}");
+                }
                 Ok(Input::Link(ev)) => {
                     if let LinkEvent::Down { .. } = &ev {
                         // Every transfer in progress has failed: its requester hears it now.
@@ -170,6 +177,7 @@ async fn run(
                     }
                     Command::Sdo { node, request, reply } => {
                         tracing::trace!(bus = link.name(), %node, "SDO request {request:?}");
+                        stats.lock().expect("stats").sdo_requests += 1;
                         let id = master.sdo(node, request, t);
                         out.pending.insert(id, reply);
                     }
@@ -183,7 +191,10 @@ async fn run(
                     Command::Nmt { command, target } => master.nmt(command, target),
                     Command::Watch { node, rule } => master.watch_heartbeat(node, rule, t),
                     Command::Unwatch(node) => master.unwatch_heartbeat(node),
-                    Command::StartSync(period) => master.start_sync(period, t),
+                    Command::StartSync(period) => {
+                        stats.lock().expect("stats").sync_period = Some(period);
+                        master.start_sync(period, t);
+                    }
                     Command::StopSync => master.stop_sync(),
                     Command::StartHeartbeat { node, period } => master.start_heartbeat(node, period, t),
                     Command::StopHeartbeat => master.stop_heartbeat(),
@@ -202,6 +213,7 @@ async fn run(
             match link.send(f).await {
                 Ok(()) => {
                     tracing::trace!(bus = link.name(), "tx {f}");
+                    stats.lock().expect("stats").frame(&f, true, Instant::now().into_std());
                     out.tap(Direction::Tx, f);
                 }
                 Err(BusError::Closed) => return Ok(()),
@@ -215,7 +227,11 @@ async fn run(
             let _ = ack.send(if failed { Err(bus_down(&link)) } else { Ok(()) });
         }
         while let Some(ev) = master.poll_event() {
+            if let MasterEvent::Sdo { completion, .. } = &ev {
+                stats.lock().expect("stats").sdo_done(&completion.result.as_ref().map(|_| ()));
+            }
             out.event(ev);
         }
+        stats.lock().expect("stats").sdo_stale_replies = master.stale_sdo_replies();
     }
 }

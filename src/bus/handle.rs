@@ -34,11 +34,17 @@ pub enum RequestError {
 pub struct BusHandle {
     tx: mpsc::UnboundedSender<Command>,
     name: String,
+    stats: super::stats::SharedCounters,
 }
 
 impl BusHandle {
-    pub(crate) fn new(tx: mpsc::UnboundedSender<Command>, name: String) -> Self {
-        BusHandle { tx, name }
+    pub(crate) fn new(tx: mpsc::UnboundedSender<Command>, name: String, stats: super::stats::SharedCounters) -> Self {
+        BusHandle { tx, name, stats }
+    }
+
+    /// What the driver has counted so far (frames, SDO, SYNC), for `/metrics`.
+    pub fn counters(&self) -> super::stats::BusCounters {
+        self.stats.lock().expect("stats").clone()
     }
 
     /// The bus's name (`mem`, `can0`, ...).

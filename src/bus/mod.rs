@@ -10,6 +10,7 @@ pub mod lock;
 pub mod memory;
 pub mod port;
 pub mod socketcan;
+pub mod stats;
 pub mod timer;
 
 pub use driver::{Direction, Tapped, spawn, spawn_precise};

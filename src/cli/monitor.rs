@@ -9,7 +9,7 @@ use anyhow::Context;
 
 use super::ConfigArg;
 use super::bus_arg::{BusArg, load_od, runtime};
-use crate::bus::candump::{self, LogRecord};
+use crate::bus::candump::LogRecord;
 use crate::bus::link::{Input, Link};
 use crate::canopen::describe::{PdoMaps, describe_with};
 use crate::canopen::pdo::Direction;
@@ -51,10 +51,8 @@ pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
     if let Some(path) = &args.replay {
         let file = path.display().to_string();
         let f = std::fs::File::open(path).with_context(|| format!("opening {file}"))?;
-        let records = candump::read_all(std::io::BufReader::new(f), &file)?;
-        for r in records.iter().take(args.count.map_or(usize::MAX, |c| c as usize)) {
-            writeln!(out, "{}  {}", r.to_line(), describe_with(&r.frame, Some(&od), &maps))?;
-        }
+        let summary = replay(f, &file, args.count, &mut out, |frame| describe_with(frame, Some(&od), &maps))?;
+        let _ = writeln!(std::io::stderr(), "monitor: {summary}");
         return Ok(ExitCode::SUCCESS);
     }
     runtime()?.block_on(async {
@@ -97,4 +95,110 @@ pub fn run(args: &MonitorArgs) -> anyhow::Result<ExitCode> {
         }
         Ok(ExitCode::SUCCESS)
     })
+}
+
+/// What a replay read.
+#[derive(Debug, Default, PartialEq, Eq)]
+pub struct ReplaySummary {
+    pub frames: u64,
+    /// 29-bit and error frames: printed, not decoded.
+    pub foreign: u64,
+    /// Lines that are no candump record (file:line and why, the first ten).
+    pub skipped: Vec<String>,
+    pub skipped_count: u64,
+}
+
+impl std::fmt::Display for ReplaySummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} frames replayed, {} not CANopen (29-bit or error frames)", self.frames, self.foreign)?;
+        if self.skipped_count > 0 {
+            write!(f, "; {} line(s) skipped, not candump records: {}", self.skipped_count, self.skipped.join("; "))?;
+        }
+        Ok(())
+    }
+}
+
+/// Replays a candump log (the `socketcan` crate's parser, line by line): every record
+/// printed with its decoding; a line that is no record (foreign, or the truncated last
+/// line of a recording cut short) is skipped and counted, never the end of the replay.
+pub fn replay(
+    log: impl std::io::Read,
+    file: &str,
+    count: Option<u64>,
+    out: &mut impl Write,
+    describe: impl Fn(&crate::canopen::Frame) -> String,
+) -> anyhow::Result<ReplaySummary> {
+    use socketcan::{CanAnyFrame, EmbeddedFrame, Id};
+    let mut reader = socketcan::dump::Reader::from_reader(log);
+    let mut s = ReplaySummary::default();
+    let mut line = 0u64;
+    while count.is_none_or(|c| s.frames < c) {
+        line += 1;
+        let rec = match reader.next_record() {
+            Ok(Some(r)) => r,
+            Ok(None) => break,
+            Err(socketcan::dump::ParseError::Io(e)) => return Err(e).with_context(|| format!("reading {file}")),
+            Err(e) => {
+                s.skipped_count += 1;
+                if s.skipped.len() < 10 {
+                    s.skipped.push(format!("{file}:{line}: {e}"));
+                }
+                continue;
+            }
+        };
+        let time = Duration::from_micros(rec.t_us);
+        let frame = match &rec.frame {
+            CanAnyFrame::Normal(f) => match f.id() {
+                Id::Standard(id) => crate::canopen::CobId::new(id.as_raw())
+                    .ok()
+                    .and_then(|c| crate::canopen::Frame::new(c, f.data()).ok()),
+                Id::Extended(_) => None,
+            },
+            CanAnyFrame::Remote(f) => match f.id() {
+                Id::Standard(id) => crate::canopen::CobId::new(id.as_raw())
+                    .ok()
+                    .map(|c| crate::canopen::Frame::remote(c, f.dlc() as u8)),
+                Id::Extended(_) => None,
+            },
+            _ => None,
+        };
+        match frame {
+            Some(frame) => {
+                let r = LogRecord { time, iface: rec.device.clone(), frame };
+                writeln!(out, "{}  {}", r.to_line(), describe(&frame))?;
+                s.frames += 1;
+            }
+            None => {
+                writeln!(out, "{}  (not CANopen)", rec)?;
+                s.foreign += 1;
+            }
+        }
+    }
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_replay_skips_and_counts_what_is_no_record_and_shows_foreign_frames() {
+        let log = "(1.000000) can0 181#3702000000000000\n\
+                   garbage line\n\
+                   (2.000000) can0 12345678#DEADBEEF\n\
+                   (3.000000) can0 20000080#0000000000000000\n\
+                   (4.000000) can0 701#05\n\
+                   (5.000000) can0 18";
+        let mut out = Vec::new();
+        let s = replay(log.as_bytes(), "x.log", None, &mut out, |f| format!("decoded {:03X}", f.raw_id())).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        assert_eq!((s.frames, s.foreign, s.skipped_count), (2, 2, 2), "{s}\n{text}");
+        assert!(s.skipped[0].starts_with("x.log:2: "), "{s}");
+        assert!(s.skipped[1].starts_with("x.log:6: "), "the truncated last line: {s}");
+        assert!(text.contains("decoded 181") && text.contains("decoded 701"), "{text}");
+        assert!(text.contains("12345678#DEADBEEF  (not CANopen)"), "{text}");
+        let mut out = Vec::new();
+        let s = replay(log.as_bytes(), "x.log", Some(1), &mut out, |_| String::new()).unwrap();
+        assert_eq!(s.frames, 1);
+    }
 }

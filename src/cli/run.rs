@@ -95,6 +95,9 @@ pub async fn serve(
     stop: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
     let addr = listener.local_addr()?;
+    if let Some(dir) = &sup.recording_dir {
+        println!("recording into {}", dir.display());
+    }
     println!("control API on http://{addr}/api/status");
     println!("operator page on http://{addr}/");
     let state = ApiState { sup: sup.clone(), token, hosts: api::guard::HostPolicy::new(&api_args.allow_host) };

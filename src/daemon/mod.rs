@@ -9,6 +9,7 @@ pub mod history;
 pub mod plan;
 pub mod procedures;
 pub mod recorder;
+pub mod recording_dir;
 pub mod request;
 pub mod setpoints;
 pub mod status;

@@ -50,6 +50,17 @@ pub struct DriveStatus {
     /// feedback nor by its statusword read over SDO).
     pub stop_unconfirmed: bool,
     pub feedback_samples: u64,
+    /// Seconds since this drive's last feedback TPDO (as of the status's time).
+    pub feedback_age_s: Option<f64>,
+}
+
+/// What the supervisor counted since it started, for `/metrics`.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct Counters {
+    pub heartbeat_losses: u64,
+    pub emcy: u64,
+    pub setpoints_accepted: u64,
+    pub setpoints_refused: u64,
 }
 
 /// The bus under the drives, as the supervisor last heard from its driver.
@@ -85,6 +96,7 @@ pub struct Status {
     pub mode: Mode,
     pub flight_case: Option<u32>,
     pub bus: BusStatus,
+    pub counters: Counters,
     pub drives: Vec<DriveStatus>,
     /// The latest events, newest last.
     pub log: Vec<String>,

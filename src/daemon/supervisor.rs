@@ -48,6 +48,10 @@ pub struct SupervisorHandle {
     shutdown: mpsc::UnboundedSender<oneshot::Sender<ShutdownReport>>,
     pub status: Arc<Mutex<Status>>,
     pub table: Arc<FlightCaseTable>,
+    /// Where this run is recorded (`--record DIR` itself, or a run folder inside it).
+    pub recording_dir: Option<PathBuf>,
+    /// The bus, for its driver's counters (`/metrics`).
+    pub bus: BusHandle,
     /// The status every `history::PERIOD` (for `/api/events`); a slow reader skips.
     published: broadcast::Sender<Arc<Status>>,
     history: Arc<Mutex<History>>,
@@ -206,12 +210,24 @@ pub async fn start(
         None => None,
     };
     let recorder = match &opts.record {
-        Some(dir) => Some(
-            Recorder::create(dir, h.name(), n)
-                .map_err(|error| StartError::Record { dir: dir.display().to_string(), error })?,
-        ),
+        Some(dir) => {
+            let err = |error| StartError::Record { dir: dir.display().to_string(), error };
+            let start = std::time::SystemTime::now();
+            // Never over an earlier recording: a non-empty folder gets a run folder inside.
+            let chosen = super::recording_dir::choose(dir, start).map_err(err)?;
+            std::fs::write(
+                chosen.join(super::recording_dir::META_FILE),
+                super::recording_dir::meta(&config, &od, h.name(), start),
+            )
+            .map_err(err)?;
+            if chosen != *dir {
+                tracing::warn!("{} is not empty: recording into {}", dir.display(), chosen.display());
+            }
+            Some(Recorder::create(&chosen, h.name(), n).map_err(err)?)
+        }
         None => None,
     };
+    let recording_dir = recorder.as_ref().map(|r| r.dir().to_path_buf());
     if opts.commission {
         let options = Options { stop: opts.stop.clone(), ..Options::default() };
         let report = commission(&h, &config, &od, &options, &[]).await?;
@@ -261,6 +277,8 @@ pub async fn start(
         shutdown: shutdown_tx,
         status: Arc::clone(&status),
         table,
+        recording_dir,
+        bus: h.clone(),
         published: published.clone(),
         history: Arc::clone(&history),
     };

@@ -42,6 +42,11 @@ impl FeedbackWatch {
     }
 
     /// Drive `index`'s feedback came.
+    /// When drive `index`'s feedback last came (or the watch last restarted).
+    pub fn last_seen(&self, index: usize) -> Instant {
+        self.last[index]
+    }
+
     pub fn seen(&mut self, index: usize, now: Instant) {
         self.last[index] = now;
         self.missed[index] = 0;

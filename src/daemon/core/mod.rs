@@ -22,7 +22,7 @@ use super::flight_cases::FlightCaseTable;
 use super::recorder::Counts;
 use super::request::{Refusal, Request};
 use super::setpoints;
-use super::status::{BusStatus, DriveStatus, LOG_LINES, Mode, Status};
+use super::status::{BusStatus, Counters, DriveStatus, LOG_LINES, Mode, Status};
 use crate::canopen::heartbeat::HeartbeatEvent;
 use crate::canopen::master::MasterEvent;
 use crate::canopen::nmt::NmtState;
@@ -114,6 +114,7 @@ pub struct Core {
     mode: Mode,
     flight_case: Option<u32>,
     bus: BusStatus,
+    counters: Counters,
     drives: Vec<DriveStatus>,
     /// Per drive: feedback has shown it moving (target not reached) since the last
     /// set-point, so a "target reached" is about that set-point.
@@ -188,6 +189,7 @@ impl Core {
                 fault: None,
                 stop_unconfirmed: false,
                 feedback_samples: 0,
+                feedback_age_s: None,
             })
             .collect();
         Core {
@@ -197,6 +199,7 @@ impl Core {
             mode: Mode::Manual,
             flight_case: None,
             bus: BusStatus { name: String::new(), up: true, down_reason: None, outages: 0, kernel_drops: 0 },
+            counters: Counters::default(),
             drives,
             seen_moving: vec![false; n],
             desired: None,
@@ -241,7 +244,17 @@ impl Core {
             mode: self.mode,
             flight_case: self.flight_case,
             bus: self.bus.clone(),
-            drives: self.drives.clone(),
+            counters: self.counters.clone(),
+            drives: self
+                .drives
+                .iter()
+                .enumerate()
+                .map(|(i, d)| DriveStatus {
+                    feedback_age_s: (d.feedback_samples > 0)
+                        .then(|| self.now.saturating_duration_since(self.watch.last_seen(i)).as_secs_f64()),
+                    ..d.clone()
+                })
+                .collect(),
             log: self.log.iter().cloned().collect(),
             recording: self.recording,
         }
@@ -523,6 +536,7 @@ impl Core {
                 }
             }
             MasterEvent::Heartbeat(HeartbeatEvent::Lost { node, silent }) => {
+                self.counters.heartbeat_losses += 1;
                 if let Some(i) = self.index_of(node) {
                     self.drives[i].nmt = None;
                 }
@@ -549,8 +563,14 @@ impl Core {
             MasterEvent::Heartbeat(HeartbeatEvent::Malformed { node, data }) => {
                 self.log(format!("node {node}: malformed heartbeat {data:02X?}"))
             }
-            MasterEvent::Emcy(e) if e.is_reset() => self.log(e.to_string()),
-            MasterEvent::Emcy(e) => self.fault(e.node, e.to_string()),
+            MasterEvent::Emcy(e) if e.is_reset() => {
+                self.counters.emcy += 1;
+                self.log(e.to_string())
+            }
+            MasterEvent::Emcy(e) => {
+                self.counters.emcy += 1;
+                self.fault(e.node, e.to_string())
+            }
             MasterEvent::BadEmcy(e) => self.log(e.to_string()),
             MasterEvent::Link(ev) => self.link_event(ev, now),
             MasterEvent::Sdo { .. } | MasterEvent::Other(_) => {}
@@ -701,6 +721,18 @@ impl Core {
 
     /// A request, at `now`. E-stop is taken in every mode and stops a running job.
     pub fn handle_request(&mut self, r: Request, now: Instant) -> Result<Admitted, Refusal> {
+        let moves = matches!(r, Request::Setpoint(_) | Request::FlightCase(_));
+        let result = self.take_request(r, now);
+        if moves {
+            match result {
+                Ok(_) => self.counters.setpoints_accepted += 1,
+                Err(_) => self.counters.setpoints_refused += 1,
+            }
+        }
+        result
+    }
+
+    fn take_request(&mut self, r: Request, now: Instant) -> Result<Admitted, Refusal> {
         self.now = now;
         let mode = self.mode;
         if r == Request::Estop {
