@@ -21,9 +21,14 @@ async fn daemon() -> SupervisorHandle {
     let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
     let (_sims, _t) = morphd::sim::runner::spawn(BusPort::Memory(bus.port()), &config, Arc::clone(&od), &nodes);
     let (h, _d) = bus::spawn(BusPort::Memory(bus.port()), SdoConfig::default());
-    supervisor::start(h, Arc::new(config), od, StartOptions { commission: true, record: None, stop: None })
-        .await
-        .unwrap()
+    supervisor::start(
+        h,
+        Arc::new(config),
+        od,
+        StartOptions { commission: true, record: None, stop: None, wait_for_reset: false },
+    )
+    .await
+    .unwrap()
 }
 
 async fn call(

@@ -430,3 +430,85 @@ fn logs_as_json_lines_at_the_level_morphd_log_asks() {
     assert!(o.status.success());
     assert!(!err(&o).contains("\"DEBUG\""), "{}", err(&o));
 }
+
+/// Under a service manager (NOTIFY_SOCKET, WATCHDOG_USEC): READY=1 once serving, then
+/// WATCHDOG=1 pings; with --wait-for-reset the drives stay disabled, in E-stop, until a
+/// reset. (A unit's restart never restarts into motion.)
+#[test]
+fn run_under_systemd_says_ready_pings_the_watchdog_and_waits_for_a_reset() {
+    use std::io::{BufRead, BufReader, Read, Write};
+    let dir = tempfile::tempdir().unwrap();
+    let sock_path = dir.path().join("notify.sock");
+    let sock = std::os::unix::net::UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(std::time::Duration::from_secs(30))).unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_morphd"))
+        .args(["run", "--bus", "mem", "--listen", "127.0.0.1:0", "--wait-for-reset"])
+        .env("NOTIFY_SOCKET", &sock_path)
+        .env("WATCHDOG_USEC", "400000")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let addr = loop {
+        let l = lines.next().unwrap().unwrap();
+        if let Some(rest) = l.strip_prefix("control API on http://") {
+            break rest.trim_end_matches("/api/status").to_string();
+        }
+    };
+    std::thread::spawn(move || for _ in lines {});
+    let mut buf = [0u8; 64];
+    let n = sock.recv(&mut buf).unwrap();
+    assert_eq!(&buf[..n], b"READY=1");
+    let n = sock.recv(&mut buf).unwrap();
+    assert_eq!(&buf[..n], b"WATCHDOG=1", "a ping within half of WATCHDOG_USEC");
+    let http = |method: &str, path: &str, body: &str| {
+        let mut s = std::net::TcpStream::connect(&addr).unwrap();
+        write!(s, "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len()).unwrap();
+        let mut r = String::new();
+        s.read_to_string(&mut r).unwrap();
+        let code: u16 = r.split_whitespace().nth(1).unwrap().parse().unwrap();
+        (code, serde_json::from_str::<serde_json::Value>(r.split_once("\r\n\r\n").unwrap().1).unwrap_or_default())
+    };
+    let (_, s) = http("GET", "/api/status", "");
+    assert_eq!(s["mode"], "estop", "{s}");
+    assert!(s["drives"].as_array().unwrap().iter().all(|d| d["state"] != "operation_enabled"), "not enabled: {s}");
+    assert!(s["log"].as_array().unwrap().iter().any(|l| l.as_str().unwrap().contains("--wait-for-reset")));
+    assert_eq!(http("POST", "/api/reset", "{}").0, 200);
+    let (_, s) = http("GET", "/api/status", "");
+    assert!(
+        s["drives"].as_array().unwrap().iter().all(|d| d["state"] == "operation_enabled"),
+        "enabled by the reset: {s}"
+    );
+    let _ = std::process::Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
+    assert!(child.wait().unwrap().success());
+    let n = sock.recv(&mut buf).unwrap();
+    let last = String::from_utf8_lossy(&buf[..n]).to_string();
+    assert!(last == "WATCHDOG=1" || last == "STOPPING=1", "{last}");
+}
+
+/// The unit file passes `systemd-analyze verify` (where systemd is installed).
+#[test]
+fn the_systemd_unit_verifies() {
+    let Ok(o) = std::process::Command::new("systemd-analyze").arg("--version").output() else {
+        eprintln!("systemd-analyze not installed: the unit was not verified");
+        return;
+    };
+    assert!(o.status.success());
+    let dir = tempfile::tempdir().unwrap();
+    let unit = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/packaging/morphd.service")).unwrap();
+    // verify wants the ExecStart binary to exist: the one just built.
+    let unit = unit.replace("/usr/local/bin/morphd", env!("CARGO_BIN_EXE_morphd"));
+    let path = dir.path().join("morphd.service");
+    std::fs::write(&path, unit).unwrap();
+    let o = std::process::Command::new("systemd-analyze").args(["verify", "--man=no"]).arg(&path).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    // Without a running systemd (a container), verify still parses the unit and says
+    // what is wrong with it; the BindsTo device does not exist here.
+    let problems: Vec<&str> = text
+        .lines()
+        .filter(|l| !l.contains("sys-subsystem-net-devices-can0.device") && !l.trim().is_empty())
+        .filter(|l| !l.contains("System has not been booted with systemd") && !l.contains("Failed to connect to bus"))
+        .collect();
+    assert!(problems.is_empty(), "{text}");
+}

@@ -67,10 +67,14 @@ async fn the_supervisor_takes_setpoints_of_the_configured_length() {
         let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
         let (_sims, _t) = runner::spawn(BusPort::Memory(bus.port()), &config, Arc::clone(&od), &nodes);
         let (h, _d) = bus::spawn(BusPort::Memory(bus.port()), SdoConfig::default());
-        let sup =
-            supervisor::start(h, Arc::new(config), od, StartOptions { commission: true, record: None, stop: None })
-                .await
-                .unwrap();
+        let sup = supervisor::start(
+            h,
+            Arc::new(config),
+            od,
+            StartOptions { commission: true, record: None, stop: None, wait_for_reset: false },
+        )
+        .await
+        .unwrap();
         let e = sup.request(Request::Setpoint(vec![0.5; 4])).await.unwrap_err();
         assert!(
             matches!(&e, Refusal::Setpoint(_))

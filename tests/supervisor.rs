@@ -41,9 +41,14 @@ async fn rig_with(config: Config, record: Option<std::path::PathBuf>) -> Rig {
     let port = bus.port();
     let link = port.link_switch();
     let (h, _d) = bus::spawn(BusPort::Memory(port), sdo);
-    let sup = supervisor::start(h.clone(), Arc::new(config), od, StartOptions { commission: true, record, stop: None })
-        .await
-        .unwrap();
+    let sup = supervisor::start(
+        h.clone(),
+        Arc::new(config),
+        od,
+        StartOptions { commission: true, record, stop: None, wait_for_reset: false },
+    )
+    .await
+    .unwrap();
     Rig { sup, sims, h, link }
 }
 

@@ -8,6 +8,7 @@ pub mod demo;
 pub mod gains;
 pub mod monitor;
 pub mod nmt;
+pub mod notify;
 pub mod od;
 pub mod run;
 pub mod sdo;

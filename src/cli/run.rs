@@ -76,6 +76,10 @@ pub struct RunArgs {
     /// Do not commission first (the drives were commissioned and stored before).
     #[arg(long)]
     pub no_commission: bool,
+    /// Commission, but do not enable the drives: start in E-stop and wait for POST
+    /// /api/reset (for a service manager: a restart never restarts into motion).
+    #[arg(long)]
+    pub wait_for_reset: bool,
 }
 
 /// Resolves on SIGINT or SIGTERM.
@@ -101,7 +105,12 @@ pub async fn serve(
     println!("control API on http://{addr}/api/status");
     println!("operator page on http://{addr}/");
     let state = ApiState { sup: sup.clone(), token, hosts: api::guard::HostPolicy::new(&api_args.allow_host) };
+    // Serving from here on: the service manager may say the service is up.
+    super::notify::notify("READY=1");
+    let watchdog = tokio::spawn(super::notify::watchdog(sup.clone()));
     api::server::serve(listener, api::router(state), api_args.limits(), stop).await;
+    super::notify::notify("STOPPING=1");
+    watchdog.abort();
     let report = sup.shutdown().await;
     if let Some(c) = report.counts {
         println!("{}", recording_summary(&c));
@@ -180,6 +189,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             commission: !args.no_commission,
             record: args.record.clone(),
             stop: Some(Arc::clone(&stop)),
+            wait_for_reset: args.wait_for_reset,
         };
         let sup = match supervisor::start(h, Arc::clone(&config), od, opts).await {
             Err(e @ supervisor::StartError::Interrupted(_)) => {

@@ -97,6 +97,9 @@ pub struct StartOptions {
     pub record: Option<PathBuf>,
     /// Set on SIGTERM/SIGINT: the start-up commissioning stops after its transfer under way.
     pub stop: Option<Arc<std::sync::atomic::AtomicBool>>,
+    /// Do not enable the drives: start in E-stop and wait for the operator's reset (a
+    /// service manager's restart must never restart into motion).
+    pub wait_for_reset: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -263,10 +266,16 @@ pub async fn start(
         h.start_heartbeat(config.network.master_node_id, period).map_err(|_| StartError::Bus)?;
     }
     let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
-    bring_up(&h, &config, &nodes).await.map_err(StartError::Enable)?;
+    if !opts.wait_for_reset {
+        bring_up(&h, &config, &nodes).await.map_err(StartError::Enable)?;
+    }
     h.start_sync(config.network.sync_period).map_err(|_| StartError::Bus)?;
     core.supervision_started(now());
-    core.log("supervision started: drives in operation enabled, SYNC running".into());
+    if opts.wait_for_reset {
+        core.wait_for_reset();
+    } else {
+        core.log("supervision started: drives in operation enabled, SYNC running".into());
+    }
     let status = Arc::new(Mutex::new(core.status()));
     let (tx, rx) = mpsc::unbounded_channel();
     let (shutdown_tx, shutdown_rx) = mpsc::unbounded_channel();

@@ -166,7 +166,7 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         // TPDOs (43 against 16 in 10 s at 1 kHz) and cost more CPU on two cores.
         let (_sims, _t) = crate::sim::runner::spawn(BusPort::Memory(membus.port()), &config, Arc::clone(&od), &nodes);
         let (h, _d) = bus::spawn_precise(BusPort::Memory(membus.port()), sdo_config(&config));
-        let opts = StartOptions { commission: true, record: None, stop: None };
+        let opts = StartOptions { commission: true, record: None, stop: None, wait_for_reset: false };
         let sup = supervisor::start(h, Arc::clone(&config), od, opts).await.context("starting supervision")?;
         if host {
             // The host's loop sends a velocity RPDO per drive at every feedback once a

@@ -275,6 +275,15 @@ impl Core {
         self.next_tick = now + TICK;
     }
 
+    /// Started without enabling the drives (`run --wait-for-reset`): E-stop until the
+    /// operator's reset enables them.
+    pub fn wait_for_reset(&mut self) {
+        self.mode = Mode::Estop;
+        self.log(
+            "supervision started with the drives NOT enabled (--wait-for-reset): POST /api/reset enables them".into(),
+        );
+    }
+
     /// Watching for drives that go their own way: not in E-stop, no job, not stopping.
     fn supervising(&self) -> bool {
         self.job.is_none() && !self.shutting_down && self.mode != Mode::Estop
