@@ -108,7 +108,7 @@ async fn aborts_and_timeouts_reach_the_caller() {
     let mut tap = h.tap().unwrap();
     let e = h.upload(n(9), ObjectIndex::new(0x1000, 0)).await.unwrap_err();
     assert!(matches!(e, RequestError::Sdo(SdoError::Timeout { attempts: 2, .. })), "{e}");
-    let sent: Vec<Frame> = std::iter::from_fn(|| tap.try_recv().ok()).map(|t| t.frame).collect();
+    let sent: Vec<Frame> = std::iter::from_fn(|| tap.try_recv().ok()).filter_map(|t| t.canopen().copied()).collect();
     let aborts = sent.iter().filter(|f| f.raw_id() == 0x609 && f.data()[0] == 0x80).count();
     assert_eq!(aborts, 2);
     // A value that does not fit is refused before anything is sent.

@@ -116,6 +116,13 @@ impl<W: Write> CandumpWriter<W> {
         Ok(())
     }
 
+    /// A line already in candump syntax (a 29-bit or error frame).
+    pub fn write_raw(&mut self, line: &str) -> io::Result<()> {
+        writeln!(self.out, "{line}")?;
+        self.written += 1;
+        Ok(())
+    }
+
     pub fn flush(&mut self) -> io::Result<()> {
         self.out.flush()
     }

@@ -34,12 +34,31 @@ pub enum Direction {
     Tx,
 }
 
+/// What the driver saw, for recording.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum TapFrame {
+    CanOpen(Frame),
+    /// A frame CANopen does not use (29-bit, an error frame), as candump writes its body
+    /// (`12345678#DEADBEEF`, `20000080#...`): recorded, never decoded.
+    Foreign(String),
+}
+
 /// A frame as the driver saw it, for recording.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Tapped {
     pub wall: SystemTime,
     pub direction: Direction,
-    pub frame: Frame,
+    pub frame: TapFrame,
+}
+
+impl Tapped {
+    /// The CANopen frame, if it is one.
+    pub fn canopen(&self) -> Option<&Frame> {
+        match &self.frame {
+            TapFrame::CanOpen(f) => Some(f),
+            TapFrame::Foreign(_) => None,
+        }
+    }
 }
 
 pub(crate) enum Command {
@@ -91,7 +110,7 @@ struct Outlets {
 }
 
 impl Outlets {
-    fn tap(&mut self, direction: Direction, frame: Frame) {
+    fn tap(&mut self, direction: Direction, frame: TapFrame) {
         if self.taps.is_empty() {
             return;
         }
@@ -143,12 +162,13 @@ async fn run(
                 Ok(Input::Frame(f)) => {
                     tracing::trace!(bus = link.name(), "rx {f}");
                     stats.lock().expect("stats").frame(&f, false, Instant::now().into_std());
-                    out.tap(Direction::Rx, f);
+                    out.tap(Direction::Rx, TapFrame::CanOpen(f));
                     master.handle_frame(f, now());
                 }
                 Ok(Input::Foreign(what)) => {
                     stats.lock().expect("stats").foreign();
-                    tracing::debug!(bus = link.name(), "ignored a frame CANopen does not use: {what}");
+                    tracing::debug!(bus = link.name(), "a frame CANopen does not use: {what}");
+                    out.tap(Direction::Rx, TapFrame::Foreign(what));
                 }
                 Ok(Input::Link(ev)) => {
                     if let LinkEvent::Down { .. } = &ev {
@@ -214,7 +234,7 @@ async fn run(
                 Ok(()) => {
                     tracing::trace!(bus = link.name(), "tx {f}");
                     stats.lock().expect("stats").frame(&f, true, Instant::now().into_std());
-                    out.tap(Direction::Tx, f);
+                    out.tap(Direction::Tx, TapFrame::CanOpen(f));
                 }
                 Err(BusError::Closed) => return Ok(()),
                 Err(_) => {

@@ -18,7 +18,8 @@ use crate::canopen::{CobId, Frame};
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Received {
     Frame(Frame),
-    /// A frame CANopen does not use here (29-bit id, error frame); kept for the log.
+    /// A frame CANopen does not use here (29-bit id, error frame), as candump writes
+    /// its body (`12345678#DEADBEEF`): recorded, not decoded.
     Foreign(String),
     /// The controller went bus-off (an error frame said so): the link is down.
     BusOff,
@@ -137,8 +138,7 @@ impl SocketCanPort {
                 Received::Frame(Frame::remote(CobId::new(id.as_raw()).expect("11-bit"), f.dlc() as u8))
             }
             (_, socketcan::CanFrame::Error(_)) if raw.can_id & libc::CAN_ERR_BUSOFF != 0 => Received::BusOff,
-            (_, socketcan::CanFrame::Error(e)) => Received::Foreign(format!("error frame {e:?}")),
-            (Id::Extended(id), _) => Received::Foreign(format!("29-bit frame {:08X}#{:02X?}", id.as_raw(), f.data())),
+            (_, socketcan::CanFrame::Error(_)) | (Id::Extended(_), _) => Received::Foreign(format!("{f:X}")),
         })
     }
 }

@@ -10,8 +10,8 @@ use std::time::UNIX_EPOCH;
 use tokio::sync::mpsc;
 
 use super::feedback::Feedback;
-use crate::bus::Tapped;
 use crate::bus::candump::{CandumpWriter, LogRecord};
+use crate::bus::{TapFrame, Tapped};
 
 pub const CANDUMP_FILE: &str = "bus.log";
 pub const FEEDBACK_FILE: &str = "feedback.csv";
@@ -81,7 +81,18 @@ impl Recorder {
     pub fn frame(&mut self, t: &Tapped) -> std::io::Result<()> {
         self.counts.frames_received += 1;
         let time = t.wall.duration_since(UNIX_EPOCH).unwrap_or_default();
-        self.candump.write(&LogRecord { time, iface: self.iface.clone(), frame: t.frame })?;
+        match &t.frame {
+            TapFrame::CanOpen(frame) => {
+                self.candump.write(&LogRecord { time, iface: self.iface.clone(), frame: *frame })?
+            }
+            // 29-bit and error frames in candump syntax: the line a `candump -l` writes.
+            TapFrame::Foreign(body) => self.candump.write_raw(&format!(
+                "({}.{:06}) {} {body}",
+                time.as_secs(),
+                time.subsec_micros(),
+                self.iface
+            ))?,
+        }
         self.counts.frames_written = self.candump.written;
         Ok(())
     }
@@ -115,5 +126,40 @@ impl Recorder {
         self.feedback.flush()?;
         self.setpoints.flush()?;
         Ok(self.counts)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bus::Direction;
+    use crate::canopen::{CobId, Frame};
+    use std::time::Duration;
+
+    /// 29-bit and error frames go into bus.log in candump syntax, between the CANopen
+    /// ones, counted; the socketcan crate's candump parser reads the file back whole.
+    #[test]
+    fn foreign_frames_are_recorded_in_candump_syntax() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut r = Recorder::create(dir.path(), "can0", 4).unwrap();
+        let wall = UNIX_EPOCH + Duration::from_micros(1_700_000_000_123_456);
+        let tap = |frame| Tapped { wall, direction: Direction::Rx, frame };
+        r.frame(&tap(TapFrame::CanOpen(Frame::new(CobId::new(0x181).unwrap(), &[0x37, 2]).unwrap()))).unwrap();
+        r.frame(&tap(TapFrame::Foreign("12345678#DEADBEEF".into()))).unwrap();
+        r.frame(&tap(TapFrame::Foreign("20000040#0000000000000000".into()))).unwrap();
+        let (_, rx) = tokio::sync::mpsc::unbounded_channel();
+        let mut rx = rx;
+        let c = r.finish(&mut rx).unwrap();
+        assert_eq!((c.frames_received, c.frames_written), (3, 3));
+        let log = std::fs::read_to_string(dir.path().join(CANDUMP_FILE)).unwrap();
+        let lines: Vec<&str> = log.lines().collect();
+        assert_eq!(lines[1], "(1700000000.123456) can0 12345678#DEADBEEF");
+        let mut reader = socketcan::dump::Reader::from_reader(log.as_bytes());
+        let mut n = 0;
+        while let Some(rec) = reader.next_record().unwrap() {
+            assert_eq!(rec.t_us, 1_700_000_000_123_456);
+            n += 1;
+        }
+        assert_eq!(n, 3);
     }
 }

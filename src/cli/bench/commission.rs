@@ -111,7 +111,8 @@ pub async fn measure(
     let mut requests = vec![0u64; nodes.len()];
     while let Ok(t) = tap.try_recv() {
         if t.direction == bus::Direction::Tx
-            && let Some(i) = nodes.iter().position(|n| t.frame.raw_id() == 0x600 + u16::from(n.get()))
+            && let Some(f) = t.canopen()
+            && let Some(i) = nodes.iter().position(|n| f.raw_id() == 0x600 + u16::from(n.get()))
         {
             requests[i] += 1;
         }
