@@ -19,6 +19,10 @@ fn init_log(format: morphd::cli::LogFormat) {
 
 fn main() -> ExitCode {
     let cli = morphd::cli::Cli::parse();
+    // A file-size limit (ulimit -f) makes a write fail with EFBIG instead of killing the
+    // process: the recorder then stops at a line boundary and supervision goes on.
+    // SAFETY: setting a signal's disposition, before any thread starts.
+    unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
     init_log(cli.log_format);
     if cli.command.prints_a_stream() {
         // `morphd monitor | head`, `morphd gains | head -3`: a reader that has gone ends

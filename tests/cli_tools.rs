@@ -512,3 +512,36 @@ fn the_systemd_unit_verifies() {
         .collect();
     assert!(problems.is_empty(), "{text}");
 }
+
+/// A recording that runs out of space (a file-size limit here, as a full disk would):
+/// supervision goes on, the recording stops once, said in the log and at the end, the
+/// files end at a whole line and every line of bus.log is a record, and the counts are
+/// what is in the file.
+#[test]
+fn a_recording_out_of_space_stops_at_a_line_boundary_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let script = format!(
+        "ulimit -f 64; exec {} run --bus mem --listen 127.0.0.1:0 --record {}",
+        env!("CARGO_BIN_EXE_morphd"),
+        rec.display()
+    );
+    let child = std::process::Command::new("sh")
+        .args(["-c", &script])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(6));
+    let _ = std::process::Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "supervision went on and stopped cleanly: {}", err(&o));
+    assert!(out(&o).contains("STOPPED early"), "{}", out(&o));
+    assert_eq!(err(&o).matches("STOPPED: writing").count(), 1, "said once: {}", err(&o));
+    let log = std::fs::read_to_string(rec.join("bus.log")).unwrap();
+    assert!(log.len() <= 65_536 && log.len() > 1000, "{} bytes", log.len());
+    assert!(log.ends_with('\n'), "ends at a line boundary");
+    let records = morphd::bus::candump::read_all(log.as_bytes(), "bus.log").expect("every line a record");
+    let summary = out(&o).lines().find(|l| l.starts_with("recording closed")).unwrap().to_string();
+    assert!(summary.contains(&format!("{} of ", records.len())), "the count is what is in the file: {summary}");
+}

@@ -131,7 +131,9 @@ pub fn recording_summary(c: &crate::daemon::recorder::Counts) -> String {
         "recording closed: {} of {} frames written, {} feedback rows, {} setpoint rows",
         c.frames_written, c.frames_received, c.feedback_rows, c.setpoint_rows
     );
-    if kernel_drops > 0 {
+    if c.failed {
+        line += "; STOPPED early: a write failed (disk full?), the files end at the last whole line (see the log)";
+    } else if kernel_drops > 0 {
         line += &format!(
             "; INCOMPLETE: the kernel dropped {kernel_drops} received frame(s) before morphd read them (SO_RXQ_OVFL)"
         );
@@ -220,12 +222,20 @@ mod tests {
 
     #[test]
     fn the_recording_summary_never_says_complete_when_frames_were_lost() {
-        let c =
-            Counts { frames_received: 100, frames_written: 100, feedback_rows: 40, setpoint_rows: 2, kernel_drops: 0 };
+        let c = Counts {
+            frames_received: 100,
+            frames_written: 100,
+            feedback_rows: 40,
+            setpoint_rows: 2,
+            kernel_drops: 0,
+            failed: false,
+        };
         assert!(recording_summary(&c).ends_with("complete (no frame dropped by the kernel or the recorder)"));
         let dropped = recording_summary(&Counts { kernel_drops: 3, ..c });
         assert!(dropped.contains("INCOMPLETE: the kernel dropped 3 received frame(s)"), "{dropped}");
         assert!(!dropped.contains("; complete"));
+        let stopped = recording_summary(&Counts { frames_written: 60, failed: true, ..c });
+        assert!(stopped.contains("STOPPED early") && !stopped.contains("; complete"), "{stopped}");
         let short = recording_summary(&Counts { frames_written: 99, ..c });
         assert!(short.contains("INCOMPLETE: not every frame received was written"), "{short}");
     }

@@ -3,14 +3,14 @@
 //! writer counts what it wrote, and `finish` flushes.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::UNIX_EPOCH;
 
 use tokio::sync::mpsc;
 
 use super::feedback::Feedback;
-use crate::bus::candump::{CandumpWriter, LogRecord};
+use crate::bus::candump::LogRecord;
 use crate::bus::{TapFrame, Tapped};
 
 pub const CANDUMP_FILE: &str = "bus.log";
@@ -39,93 +39,208 @@ pub struct Counts {
     /// Frames the kernel dropped on the bus before morphd read them (`SO_RXQ_OVFL`):
     /// they are in no count above, and the recording is incomplete when this is not 0.
     pub kernel_drops: u64,
+    /// Recording stopped at a failed write (disk full): the files end there.
+    pub failed: bool,
 }
 
 impl Counts {
     /// Every frame that reached the interface is in `bus.log`.
     pub fn complete(&self) -> bool {
-        self.kernel_drops == 0 && self.frames_written == self.frames_received
+        self.kernel_drops == 0 && !self.failed && self.frames_written == self.frames_received
+    }
+}
+
+/// A file written in whole lines: lines are buffered and written in chunks; when a write
+/// fails (disk full, a file-size limit), the file is cut back to the end of the last line
+/// that reached it whole, so it always ends at a line boundary, and the lines counted as
+/// written are exactly those in the file.
+struct LineFile {
+    file: File,
+    /// Bytes in the file, all whole lines.
+    offset: u64,
+    buf: Vec<u8>,
+    buf_lines: u64,
+    /// Lines in the file.
+    lines: u64,
+}
+
+const CHUNK: usize = 16 * 1024;
+
+impl LineFile {
+    fn create(path: &Path) -> std::io::Result<LineFile> {
+        Ok(LineFile { file: File::create(path)?, offset: 0, buf: Vec::with_capacity(CHUNK), buf_lines: 0, lines: 0 })
+    }
+
+    fn line(&mut self, text: &str) -> std::io::Result<()> {
+        self.buf.extend_from_slice(text.as_bytes());
+        self.buf.push(b'\n');
+        self.buf_lines += 1;
+        if self.buf.len() >= CHUNK { self.flush() } else { Ok(()) }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.buf.is_empty() {
+            return Ok(());
+        }
+        let result = self.file.write_all(&self.buf);
+        match result {
+            Ok(()) => {
+                self.offset += self.buf.len() as u64;
+                self.lines += self.buf_lines;
+            }
+            Err(_) => {
+                // Keep the whole lines of the chunk that reached the file, cut the rest.
+                let landed = self.file.metadata().map_or(0, |m| m.len().saturating_sub(self.offset)) as usize;
+                let part = &self.buf[..landed.min(self.buf.len())];
+                let keep = part.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+                if self.file.set_len(self.offset + keep as u64).is_ok() {
+                    self.offset += keep as u64;
+                    self.lines += part[..keep].iter().filter(|&&b| b == b'\n').count() as u64;
+                } else {
+                    let _ = self.file.set_len(self.offset);
+                }
+            }
+        }
+        self.buf.clear();
+        self.buf_lines = 0;
+        result
     }
 }
 
 pub struct Recorder {
     dir: PathBuf,
     iface: String,
-    candump: CandumpWriter<File>,
-    feedback: BufWriter<File>,
-    setpoints: BufWriter<File>,
+    candump: LineFile,
+    feedback: LineFile,
+    setpoints: LineFile,
     pub counts: Counts,
+    /// Why recording stopped (the first failed write), if it did.
+    failed: Option<String>,
 }
 
 impl Recorder {
     pub fn create(dir: &Path, iface: &str, drives: usize) -> std::io::Result<Recorder> {
         std::fs::create_dir_all(dir)?;
-        let mut feedback = BufWriter::new(File::create(dir.join(FEEDBACK_FILE))?);
-        writeln!(feedback, "{FEEDBACK_HEADER}")?;
-        let mut setpoints = BufWriter::new(File::create(dir.join(SETPOINT_FILE))?);
-        writeln!(setpoints, "{}", setpoint_header(drives))?;
-        Ok(Recorder {
+        let mut feedback = LineFile::create(&dir.join(FEEDBACK_FILE))?;
+        feedback.line(FEEDBACK_HEADER)?;
+        let mut setpoints = LineFile::create(&dir.join(SETPOINT_FILE))?;
+        setpoints.line(&setpoint_header(drives))?;
+        let mut r = Recorder {
             dir: dir.to_path_buf(),
             iface: iface.to_string(),
-            candump: CandumpWriter::new(File::create(dir.join(CANDUMP_FILE))?),
+            candump: LineFile::create(&dir.join(CANDUMP_FILE))?,
             feedback,
             setpoints,
             counts: Counts::default(),
-        })
+            failed: None,
+        };
+        // The folder must take a write now: a recording that cannot start is an error.
+        r.feedback.flush()?;
+        r.setpoints.flush()?;
+        r.update();
+        Ok(r)
     }
 
     pub fn dir(&self) -> &Path {
         &self.dir
     }
 
-    pub fn frame(&mut self, t: &Tapped) -> std::io::Result<()> {
-        self.counts.frames_received += 1;
-        let time = t.wall.duration_since(UNIX_EPOCH).unwrap_or_default();
-        match &t.frame {
-            TapFrame::CanOpen(frame) => {
-                self.candump.write(&LogRecord { time, iface: self.iface.clone(), frame: *frame })?
-            }
-            // 29-bit and error frames in candump syntax: the line a `candump -l` writes.
-            TapFrame::Foreign(body) => self.candump.write_raw(&format!(
-                "({}.{:06}) {} {body}",
-                time.as_secs(),
-                time.subsec_micros(),
-                self.iface
-            ))?,
-        }
-        self.counts.frames_written = self.candump.written;
-        Ok(())
+    /// Why the recording stopped, if it did (disk full, say): said once, in the log.
+    pub fn failed(&self) -> Option<&str> {
+        self.failed.as_deref()
     }
 
-    pub fn feedback(&mut self, t_s: f64, f: &Feedback) -> std::io::Result<()> {
-        writeln!(
-            self.feedback,
+    fn update(&mut self) {
+        self.counts.frames_written = self.candump.lines;
+        // The headers are not rows.
+        self.counts.feedback_rows = self.feedback.lines.saturating_sub(1);
+        self.counts.setpoint_rows = self.setpoints.lines.saturating_sub(1);
+        self.counts.failed = self.failed.is_some();
+    }
+
+    /// A write failed: recording stops here, every file cut at a line boundary.
+    fn fail(&mut self, what: &str, e: &std::io::Error) {
+        if self.failed.is_some() {
+            return;
+        }
+        for f in [&mut self.candump, &mut self.feedback, &mut self.setpoints] {
+            let _ = f.flush();
+        }
+        let text = format!(
+            "recording to {} STOPPED: writing {what}: {e}; supervision goes on, the files end at the last whole line",
+            self.dir.display()
+        );
+        // Said once, by the supervisor, in its log (and so in the process's log).
+        self.failed = Some(text);
+        self.update();
+    }
+
+    fn written(&mut self, what: &str, r: std::io::Result<()>) {
+        match r {
+            Ok(()) => self.update(),
+            Err(e) => self.fail(what, &e),
+        }
+    }
+
+    pub fn frame(&mut self, t: &Tapped) {
+        self.counts.frames_received += 1;
+        if self.failed.is_some() {
+            return;
+        }
+        let time = t.wall.duration_since(UNIX_EPOCH).unwrap_or_default();
+        let line = match &t.frame {
+            TapFrame::CanOpen(frame) => LogRecord { time, iface: self.iface.clone(), frame: *frame }.to_line(),
+            // 29-bit and error frames in candump syntax: the line a `candump -l` writes.
+            TapFrame::Foreign(body) => {
+                format!("({}.{:06}) {} {body}", time.as_secs(), time.subsec_micros(), self.iface)
+            }
+        };
+        let r = self.candump.line(&line);
+        self.written(CANDUMP_FILE, r);
+    }
+
+    pub fn feedback(&mut self, t_s: f64, f: &Feedback) {
+        if self.failed.is_some() {
+            return;
+        }
+        let row = format!(
             "{t_s:.4},{},{},{},{:.5},{},{:.5}",
             f.node, f.statusword, f.position_counts, f.position_mm, f.lvdt_mv, f.lvdt_mm
-        )?;
-        self.counts.feedback_rows += 1;
-        Ok(())
+        );
+        let r = self.feedback.line(&row);
+        self.written(FEEDBACK_FILE, r);
     }
 
-    pub fn setpoint(&mut self, t_s: f64, mode: &str, dy: &[f64], target: &[f64]) -> std::io::Result<()> {
+    pub fn setpoint(&mut self, t_s: f64, mode: &str, dy: &[f64], target: &[f64]) {
+        if self.failed.is_some() {
+            return;
+        }
         let mut row = format!("{t_s:.4},{mode}");
         for v in dy.iter().chain(target) {
             row += &format!(",{v:.4}");
         }
-        writeln!(self.setpoints, "{row}")?;
-        self.counts.setpoint_rows += 1;
-        Ok(())
+        let r = self.setpoints.line(&row);
+        self.written(SETPOINT_FILE, r);
     }
 
-    /// Drains what is still queued and flushes every file.
-    pub fn finish(&mut self, tap: &mut mpsc::UnboundedReceiver<Tapped>) -> std::io::Result<Counts> {
+    /// Drains what is still queued and writes every file out.
+    pub fn finish(&mut self, tap: &mut mpsc::UnboundedReceiver<Tapped>) -> Counts {
         while let Ok(t) = tap.try_recv() {
-            self.frame(&t)?;
+            self.frame(&t);
         }
-        self.candump.flush()?;
-        self.feedback.flush()?;
-        self.setpoints.flush()?;
-        Ok(self.counts)
+        for (what, i) in [(CANDUMP_FILE, 0), (FEEDBACK_FILE, 1), (SETPOINT_FILE, 2)] {
+            if self.failed.is_some() {
+                break;
+            }
+            let f = match i {
+                0 => &mut self.candump,
+                1 => &mut self.feedback,
+                _ => &mut self.setpoints,
+            };
+            let r = f.flush();
+            self.written(what, r);
+        }
+        self.counts
     }
 }
 
@@ -144,12 +259,12 @@ mod tests {
         let mut r = Recorder::create(dir.path(), "can0", 4).unwrap();
         let wall = UNIX_EPOCH + Duration::from_micros(1_700_000_000_123_456);
         let tap = |frame| Tapped { wall, direction: Direction::Rx, frame };
-        r.frame(&tap(TapFrame::CanOpen(Frame::new(CobId::new(0x181).unwrap(), &[0x37, 2]).unwrap()))).unwrap();
-        r.frame(&tap(TapFrame::Foreign("12345678#DEADBEEF".into()))).unwrap();
-        r.frame(&tap(TapFrame::Foreign("20000040#0000000000000000".into()))).unwrap();
+        r.frame(&tap(TapFrame::CanOpen(Frame::new(CobId::new(0x181).unwrap(), &[0x37, 2]).unwrap())));
+        r.frame(&tap(TapFrame::Foreign("12345678#DEADBEEF".into())));
+        r.frame(&tap(TapFrame::Foreign("20000040#0000000000000000".into())));
         let (_, rx) = tokio::sync::mpsc::unbounded_channel();
         let mut rx = rx;
-        let c = r.finish(&mut rx).unwrap();
+        let c = r.finish(&mut rx);
         assert_eq!((c.frames_received, c.frames_written), (3, 3));
         let log = std::fs::read_to_string(dir.path().join(CANDUMP_FILE)).unwrap();
         let lines: Vec<&str> = log.lines().collect();

@@ -293,8 +293,21 @@ pub async fn start(
     };
     let (job_tx, job_rx) = mpsc::unbounded_channel();
     let (stop_tx, stop_rx) = mpsc::unbounded_channel();
-    let shell =
-        Shell { core, h, config, od, status, recorder, job: None, pending: None, job_tx, stop_tx, published, history };
+    let shell = Shell {
+        core,
+        h,
+        config,
+        od,
+        status,
+        recorder,
+        job: None,
+        pending: None,
+        job_tx,
+        stop_tx,
+        published,
+        history,
+        recording_failure_noted: false,
+    };
     tokio::spawn(shell.run(events, rx, shutdown_rx, tap, job_rx, stop_rx));
     Ok(handle)
 }
@@ -314,6 +327,7 @@ struct Shell {
     stop_tx: mpsc::UnboundedSender<(NodeId, Result<u16, String>)>,
     published: broadcast::Sender<Arc<Status>>,
     history: Arc<Mutex<History>>,
+    recording_failure_noted: bool,
 }
 
 /// The quick stop controlword by SDO, then the statusword: for a drive that may ignore
@@ -327,6 +341,17 @@ async fn quick_stop_by_sdo(h: BusHandle, node: NodeId) -> Result<u16, String> {
 }
 
 impl Shell {
+    /// A recording that stopped (disk full) is said once in the status's log.
+    fn note_recording_failure(&mut self) {
+        if let Some(r) = self.recorder.as_ref()
+            && let Some(why) = r.failed()
+            && !self.recording_failure_noted
+        {
+            self.recording_failure_noted = true;
+            self.core.log(why.to_string());
+        }
+    }
+
     /// Executes everything the core asked, then publishes its status.
     async fn drain(&mut self) {
         while let Some(action) = self.core.poll_action() {
@@ -360,21 +385,18 @@ impl Shell {
                     }
                 }
                 Action::RecordFeedback { t_s, feedback } => {
-                    if let Some(r) = self.recorder.as_mut()
-                        && let Err(e) = r.feedback(t_s, &feedback)
-                    {
-                        tracing::error!("recording to {}: {e}", r.dir().display());
+                    if let Some(r) = self.recorder.as_mut() {
+                        r.feedback(t_s, &feedback);
                     }
                 }
                 Action::RecordSetpoint { t_s, mode, desired, targets } => {
-                    if let Some(r) = self.recorder.as_mut()
-                        && let Err(e) = r.setpoint(t_s, &mode.to_string(), &desired, &targets)
-                    {
-                        tracing::error!("recording to {}: {e}", r.dir().display());
+                    if let Some(r) = self.recorder.as_mut() {
+                        r.setpoint(t_s, &mode.to_string(), &desired, &targets);
                     }
                 }
             }
         }
+        self.note_recording_failure();
         let drops = self.core.status_bus().kernel_drops;
         self.core.set_recording(self.recorder.as_ref().map(|r| Counts { kernel_drops: drops, ..r.counts }));
         *self.status.lock().expect("status") = self.core.status();
@@ -431,13 +453,8 @@ impl Shell {
         self.drain().await;
         let drops = self.core.status_bus().kernel_drops;
         let (Some(r), Some(tap)) = (self.recorder.as_mut(), tap.as_mut()) else { return None };
-        match r.finish(tap) {
-            Ok(c) => Some(Counts { kernel_drops: drops, ..c }),
-            Err(e) => {
-                tracing::error!("recording: {e}");
-                None
-            }
-        }
+        let c = r.finish(tap);
+        Some(Counts { kernel_drops: drops, ..c })
     }
 
     async fn run(
@@ -482,10 +499,9 @@ impl Shell {
                     self.drain().await;
                 }
                 t = async { tap.as_mut().expect("guarded").recv().await }, if tap.is_some() => {
-                    if let (Some(t), Some(r)) = (t, self.recorder.as_mut())
-                        && let Err(e) = r.frame(&t)
-                    {
-                        tracing::error!("recording to {}: {e}", r.dir().display());
+                    if let (Some(t), Some(r)) = (t, self.recorder.as_mut()) {
+                        r.frame(&t);
+                        self.note_recording_failure();
                     }
                 }
                 // Every handle gone (None) is a shutdown too.
