@@ -545,3 +545,41 @@ fn a_recording_out_of_space_stops_at_a_line_boundary_and_says_so() {
     let summary = out(&o).lines().find(|l| l.starts_with("recording closed")).unwrap().to_string();
     assert!(summary.contains(&format!("{} of ", records.len())), "the count is what is in the file: {summary}");
 }
+
+/// `morphd report` on a recorded demo run: one self-contained HTML file with a plot per
+/// drive and the flight case's final errors; a folder that is no recording is refused
+/// with what is missing.
+#[test]
+fn report_on_a_recorded_demo_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let o = morphd(&["demo", "--listen", "127.0.0.1:0", "--seconds", "3", "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", err(&o));
+    let o = morphd(&["report", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(out(&o).contains("4 drives, 1 setpoints"), "{}", out(&o));
+    let html = std::fs::read_to_string(rec.join("report.html")).unwrap();
+    assert_eq!(html.matches("<svg").count(), 4, "a plot per drive");
+    assert!(html.contains("<td>flight_case</td>"), "the flight case's row");
+    assert!(html.contains("morphd recording of") && html.contains("drive_position"), "meta.json in the title");
+    assert!(!html.contains("<script") && !html.contains("src=") && !html.contains("href="), "self-contained");
+    let o = morphd(&["report", dir.path().to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        err(&o).contains("feedback.csv") && err(&o).contains("is ") && err(&o).contains("a recording?"),
+        "{}",
+        err(&o)
+    );
+}
+
+/// `demo --case N` with no such flight case is refused before anything starts, naming
+/// the cases there are.
+#[test]
+fn demo_refuses_an_unknown_flight_case_before_it_starts() {
+    let t0 = std::time::Instant::now();
+    let o = morphd(&["demo", "--listen", "127.0.0.1:0", "--seconds", "2", "--case", "4242"]);
+    assert_eq!(o.status.code(), Some(1), "{}", out(&o));
+    assert!(err(&o).contains("--case 4242: no such flight case") && err(&o).contains("19"), "{}", err(&o));
+    assert!(!out(&o).contains("commissioned"), "{}", out(&o));
+    assert!(t0.elapsed() < std::time::Duration::from_secs(2));
+}

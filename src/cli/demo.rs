@@ -41,6 +41,13 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
     {
         anyhow::bail!("--seconds {s} is not accepted: 0 < seconds <= 86400");
     }
+    // The flight case must be in the table before any drive is touched.
+    let table =
+        crate::daemon::flight_cases::FlightCaseTable::load(&config.supervision.flight_cases, config.drives.len())?;
+    if table.get(args.case).is_none() {
+        let ids: Vec<String> = table.cases.iter().map(|c| c.id.to_string()).collect();
+        anyhow::bail!("--case {}: no such flight case in {} (it has {})", args.case, table.source, ids.join(", "));
+    }
     daemon_runtime()?.block_on(async {
         let listener = args.api.bind(&token).await?;
         let bus = BusArg { bus: Some(super::bus_arg::MEMORY_BUS.into()) };

@@ -10,6 +10,7 @@ pub mod monitor;
 pub mod nmt;
 pub mod notify;
 pub mod od;
+pub mod report;
 pub mod run;
 pub mod sdo;
 pub mod sim;
@@ -66,6 +67,9 @@ pub enum Command {
     Sim(sim::SimArgs),
     /// Run the actuator model offline; write the response as CSV and SVG.
     Simulate(simulate::SimulateArgs),
+    /// Turn a recording (`run --record DIR`) into a self-contained HTML report: per drive
+    /// setpoint, position and LVDT against time, faults, the final error per setpoint.
+    Report(report::ReportArgs),
 }
 
 impl Command {
@@ -117,6 +121,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Bench(args) => bench::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Report(args) => report::run(&args),
     }
 }
 
