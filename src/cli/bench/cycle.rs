@@ -6,7 +6,9 @@
 //! process's CPU time and resident memory. Real time, the multi-thread runtime of `run`.
 //!
 //! The process holds the simulated drives too (their physics at 100 kHz is most of the
-//! CPU): `cpu_percent` is the whole process's, one core being 100.
+//! CPU): `cpu_percent` is the whole process's, one core being 100. The SYNC periods are
+//! given twice: as the watcher saw them arrive (`sync_period_*`, its own scheduling
+//! included) and as the driver sent them (`sent_sync_*`, from its tap).
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -167,6 +169,7 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         let (_sims, _t) = crate::sim::runner::spawn(BusPort::Memory(membus.port()), &config, Arc::clone(&od), &nodes);
         let (h, _d) = bus::spawn_precise(BusPort::Memory(membus.port()), sdo_config(&config));
         let opts = StartOptions { commission: true, record: None, stop: None, wait_for_reset: false };
+        let driver = h.clone();
         let sup = supervisor::start(h, Arc::clone(&config), od, opts).await.context("starting supervision")?;
         if host {
             // The host's loop sends a velocity RPDO per drive at every feedback once a
@@ -175,14 +178,42 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
         let mut watcher = membus.port();
+        // The driver's own record of when it put each SYNC on the bus (its tap, stamped
+        // right after the send), beside what the watcher saw arrive.
+        let mut sent = driver.tap()?;
         let window = Duration::from_secs_f64(args.seconds);
         let cpu0 = cpu_time();
         let t0 = Instant::now();
         let mut timeline: Timeline = Vec::with_capacity((args.seconds * 1e6 / args.sync_us as f64) as usize * 12);
-        while let Ok(Ok(f)) = tokio::time::timeout_at(t0 + window, watcher.recv()).await {
-            timeline.push((Instant::now(), f));
+        let mut sync_sent = Vec::new();
+        let is_sync = |t: &bus::Tapped| t.direction == bus::Direction::Tx && t.canopen().is_some_and(|f| f.raw_id() == 0x080);
+        loop {
+            tokio::select! {
+                r = tokio::time::timeout_at(t0 + window, watcher.recv()) => match r {
+                    Ok(Ok(f)) => timeline.push((Instant::now(), f)),
+                    _ => break,
+                },
+                // Drained as it comes, so the tap holds no backlog (and no memory).
+                Some(t) = sent.recv() => if is_sync(&t) {
+                    sync_sent.push(t.wall);
+                },
+            }
         }
         let wall = t0.elapsed();
+        while let Ok(t) = sent.try_recv() {
+            if is_sync(&t) {
+                sync_sent.push(t.wall);
+            }
+        }
+        let mut periods: Vec<f64> = sync_sent
+            .windows(2)
+            .filter_map(|w| w[1].duration_since(w[0]).ok())
+            .map(|d| d.as_secs_f64() * 1e6)
+            .collect();
+        let nominal = config.network.sync_period.as_secs_f64() * 1e6;
+        let mut deviations: Vec<f64> = periods.iter().map(|p| (p - nominal).abs()).collect();
+        periods.sort_by(f64::total_cmp);
+        deviations.sort_by(f64::total_cmp);
         let cpu = cpu_time().saturating_sub(cpu0);
         let rss = rss_mb();
         let status = sup.status();
@@ -213,6 +244,9 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
                 "sync_period_p99_us": f.sync_period_p99_us,
                 "sync_period_max_us": f.sync_period_max_us,
                 "sync_deviation_p99_us": f.sync_deviation_p99_us,
+                "sent_sync_period_p50_us": percentile(&periods, 50.0),
+                "sent_sync_period_p99_us": percentile(&periods, 99.0),
+                "sent_sync_deviation_p99_us": percentile(&deviations, 99.0),
                 "cycle_latency_p99_us": f.cycle_latency_p99_us,
                 "tpdo_lost": f.tpdo_lost,
                 "rpdo_late": f.rpdo_late,
