@@ -96,20 +96,26 @@ mod tests {
 
     #[tokio::test]
     async fn a_precise_timer_wakes_within_a_fraction_of_a_millisecond() {
+        async fn median_lateness(t: &mut Timer) -> Duration {
+            let mut late = Vec::new();
+            for _ in 0..50 {
+                let d = Instant::now() + Duration::from_micros(700);
+                t.sleep_until(Some(d)).await;
+                let now = Instant::now();
+                assert!(now >= d, "never early");
+                late.push(now - d);
+            }
+            late.sort();
+            late[25]
+        }
         let mut t = Timer::precise();
         assert!(matches!(t, Timer::Precise(_)));
-        let mut late = Vec::new();
-        for _ in 0..50 {
-            let d = Instant::now() + Duration::from_micros(700);
-            t.sleep_until(Some(d)).await;
-            let now = Instant::now();
-            assert!(now >= d, "never early");
-            late.push(now - d);
-        }
         // tokio's own timer rounds a 700 us wait up to its next 1 ms tick (about 0.5 ms
-        // late in the median); the timerfd is late by the wake-up only.
-        late.sort();
-        assert!(late[25] < Duration::from_micros(300), "median {:?}, all {late:?}", late[25]);
+        // late in the median, on top of the wake-up); the timerfd is late by the wake-up
+        // only. Compared in the same conditions, so a loaded machine slows both.
+        let precise = median_lateness(&mut t).await;
+        let tokio = median_lateness(&mut Timer::Tokio).await;
+        assert!(precise < tokio, "timerfd median {precise:?}, tokio's {tokio:?}");
         t.sleep_until(Some(Instant::now() - Duration::from_millis(1))).await;
     }
 }
