@@ -110,6 +110,9 @@ fn bench_commission_prints_its_figures_against_the_bound_as_json() {
     // 2 drives at 1 Mbit/s: the longest chain bounds it (each round trip 770 us).
     assert!(f("chain_seconds") > f("bus_seconds"), "{v}");
     assert!(f("sequential_seconds") > 1.5 * f("seconds"), "one after another takes longer: {v}");
+    // Modelled 100 times slower (the timer's 1 ms resolution): close to the bound.
+    assert_eq!(v["time_scale"].as_u64(), Some(100));
+    assert!((0.95..=1.25).contains(&f("ratio")), "{v}");
     assert_eq!((v["drives"].as_u64(), v["bitrate"].as_u64()), (Some(2), Some(1_000_000)));
     let o = morphd(&["bench", "commission", "--bus", "vcan0"]);
     assert!(err(&o).contains("in-process bus only"), "{}", err(&o));

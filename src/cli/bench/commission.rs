@@ -3,10 +3,14 @@
 //! lower bound (`bound`), and the same plan drive after drive (what a script that walks
 //! the drives one after another does).
 //!
-//! Time is the runtime's paused clock: the bus model's frame times and the drives'
-//! reaction are exact, the host's CPU time is not in it (`wall_seconds` says what it
-//! took here). So the ratio measures how well commissioning keeps the bus and the
-//! drives busy, the figure a user waits for on a real bus.
+//! Time is the runtime's paused clock: the host's CPU time is not in it (`wall_seconds`
+//! says what it took here), so the ratio measures how well commissioning keeps the bus
+//! and the drives busy, the figure a user waits for on a real bus. tokio's timers, paused
+//! or not, have a 1 ms resolution, far coarser than a frame (135 us) or a drive's
+//! reaction (500 us): so the run is modelled `--time-scale` times slower (the bit rate
+//! divided, the reaction and every configured timeout multiplied) and its time divided
+//! back. The resolution's error shrinks by the same factor (measured: the ratio of one
+//! drive went from 1.30 unscaled to the figure in BENCHMARKS.md).
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -44,6 +48,25 @@ pub struct CommissionArgs {
     /// configured ones.
     #[arg(long)]
     drives: Option<usize>,
+    /// Model the run this many times slower and divide its time back (1 = no scaling:
+    /// the 1 ms timer resolution then rounds every reaction up to a millisecond).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    time_scale: u32,
+}
+
+/// The configuration with every timeout `k` times longer (for a run modelled `k` times
+/// slower).
+fn slowed(config: &Config, k: u32) -> Config {
+    let mut c = config.clone();
+    let n = &mut c.network;
+    n.heartbeat_period *= k;
+    n.boot_timeout *= k;
+    n.sync_period *= k;
+    n.sdo_timeout *= k;
+    n.store_timeout *= k;
+    n.master_heartbeat = n.master_heartbeat.map(|p| p * k);
+    c.supervision.enable_timeout *= k;
+    c
 }
 
 /// One measured commissioning.
@@ -79,11 +102,13 @@ pub async fn measure(
     bitrate: u32,
     latency: Duration,
     sequential: bool,
+    scale: u32,
 ) -> anyhow::Result<Measured> {
-    let membus = MemoryBus::with_bitrate(bitrate);
+    let config = &slowed(config, scale);
+    let membus = MemoryBus::with_bitrate((bitrate / scale).max(1));
     let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
     let mut sim_config = config.clone();
-    sim_config.sim.faults.extend(nodes.iter().map(|&n| (n, Fault::DelaySdoReplies(latency))));
+    sim_config.sim.faults.extend(nodes.iter().map(|&n| (n, Fault::DelaySdoReplies(latency * scale))));
     let (_sims, _sim_task) =
         crate::sim::runner::spawn(BusPort::Memory(membus.port()), &sim_config, Arc::clone(od), &nodes);
     let (h, _driver) = bus::spawn(BusPort::Memory(membus.port()), sdo_config(config));
@@ -102,7 +127,7 @@ pub async fn measure(
     } else {
         vec![commission(&h, config, od, &Options::default(), &[]).await?]
     };
-    let seconds = t0.elapsed().as_secs_f64();
+    let seconds = t0.elapsed().as_secs_f64() / f64::from(scale);
     for r in &reports {
         anyhow::ensure!(r.all_ok(), "commissioning failed, so the figure would mean nothing:\n{r}");
     }
@@ -142,8 +167,8 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
         .context("starting the async runtime")?;
     let wall = std::time::Instant::now();
     let (all, seq) = rt.block_on(async {
-        let all = measure(&config, &od, args.bitrate, latency, false).await?;
-        let seq = measure(&config, &od, args.bitrate, latency, true).await?;
+        let all = measure(&config, &od, args.bitrate, latency, false, args.time_scale).await?;
+        let seq = measure(&config, &od, args.bitrate, latency, true, args.time_scale).await?;
         anyhow::Ok((all, seq))
     })?;
     let n = config.drives.len();
@@ -177,6 +202,7 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
             "drives": n,
             "bitrate": args.bitrate,
             "drive_latency_us": args.drive_latency_us,
+            "time_scale": args.time_scale,
             "wall_seconds": wall.elapsed().as_secs_f64(),
         })
     );
