@@ -457,11 +457,28 @@ fn sdo_round_trips_morphd_against_python_canopen() {
     let ours = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let o =
-        Command::new(python).arg(root.join("tests/peer/sdo_rate.py")).args([&iface(), "1", count]).output().unwrap();
+        Command::new(&python).arg(root.join("tests/peer/sdo_rate.py")).args([&iface(), "1", count]).output().unwrap();
     assert!(o.status.success(), "{}", text(&o.stderr));
     let theirs = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
+    // Where the time goes: morphd's client against python-canopen's own server (node 9).
+    let mut server =
+        spawn(&python, &[root.join("tests/peer/sdo_server.py").to_str().unwrap(), &iface(), "9", "120"], dir.path());
+    let mut ready = String::new();
+    BufReader::new(server.0.stdout.take().unwrap()).read_line(&mut ready).unwrap();
+    assert!(ready.contains("serving"), "{ready}");
+    let o = Command::new(exe())
+        .args(["bench", "sdo", "--config", lane_config(), "--bus", &iface(), "--node", "9", "--count", count])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let ours_vs_python_server = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
+    let o =
+        Command::new(&python).arg(root.join("tests/peer/sdo_rate.py")).args([&iface(), "9", count]).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let python_vs_python_server = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
+    drop(server);
     let line = format!(
-        "SDO expedited reads of 0x1000, {count} each, same simulated drive: morphd bench sdo {ours:.0}/s, python-canopen sdo.upload {theirs:.0}/s, ratio {:.1} (goal 10)",
+        "SDO expedited reads of 0x1000, {count} each, same simulated drive: morphd bench sdo {ours:.0}/s, python-canopen sdo.upload {theirs:.0}/s, ratio {:.1} (goal 10); against python-canopen's own server: morphd {ours_vs_python_server:.0}/s, python-canopen {python_vs_python_server:.0}/s",
         ours / theirs
     );
     eprintln!("{line}");
