@@ -24,7 +24,13 @@ if ! command -v chromium >/dev/null && ! command -v chromium-browser >/dev/null 
 fi
 if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import websocket" 2>/dev/null; then
     say "creating the Python venv $venv with websocket-client"
-    python3 -m venv "$venv"
+    if ! python3 -m venv "$venv" 2>/dev/null; then
+        [ "$(id -u)" = 0 ] || { say "python3 -m venv failed and not root: install python3-venv"; exit 2; }
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv >"$cache/apt.log" 2>&1 \
+            || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv >"$cache/apt.log" 2>&1; } \
+            || { cat "$cache/apt.log"; exit 2; }
+        python3 -m venv "$venv"
+    fi
     "$venv/bin/pip" install -q --disable-pip-version-check websocket-client
 fi
 # The release binary (as the vcan lane uses): the demo's simulated drives run in real
