@@ -375,6 +375,63 @@ async fn estop_during_homing_and_during_a_reset_takes_effect_within_one_sync_per
     assert!(s.log.iter().any(|l| l.contains("re-commissioned node(s) 4 after their reboot")), "{:?}", s.log);
 }
 
+/// Whether a simulated drive's motor may be powered (switched on or operation enabled).
+fn powered(st: State) -> bool {
+    matches!(st, State::SwitchedOn | State::OperationEnabled)
+}
+
+/// Every simulated drive's state, as the drives themselves hold it.
+async fn sim_states(r: &Rig) -> Vec<State> {
+    let mut out = Vec::new();
+    for d in &morphd::config::builtin().drives {
+        out.push(r.sims.snapshot(d.node_id).await.unwrap().state);
+    }
+    out
+}
+
+/// An E-stop during a reset's enabling (or a homing that follows it) is never undone:
+/// every per-drive task of the procedure ends with it, and no powering controlword leaves
+/// morphd while the E-stop stands. Tried at 12 instants across the procedures, each
+/// checked 2 s after the E-stop (the enable tasks used to re-enable every drive 0.2-0.7 s
+/// later).
+#[tokio::test(start_paused = true)]
+async fn an_estop_during_any_procedure_leaves_every_drive_unpowered_until_a_reset() {
+    let r = rig().await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    let nodes: Vec<NodeId> = morphd::config::builtin().drives.iter().map(|d| d.node_id).collect();
+    for k in 0..12u64 {
+        r.sup.request(Request::Estop).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        // Slow replies on every drive stretch the procedure over many SYNC periods.
+        for &node in &nodes {
+            r.sims.inject(node, Fault::DelaySdoReplies(Duration::from_millis(15 + 5 * (k % 3))));
+        }
+        let sup = r.sup.clone();
+        let homing = k % 2 == 1;
+        let procedure = tokio::spawn(async move {
+            sup.request(Request::Reset).await?;
+            if homing { sup.request(Request::Mode(Mode::Homing)).await } else { Ok(Mode::Manual) }
+        });
+        tokio::time::sleep(Duration::from_millis(10 + 17 * k)).await;
+        r.sup.request(Request::Estop).await.unwrap();
+        let _ = procedure.await.unwrap();
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let states = sim_states(&r).await;
+        assert!(
+            !states.iter().any(|&s| powered(s)),
+            "try {k}: 2 s after an E-stop during a procedure the drives are {states:?}"
+        );
+        assert_eq!(r.sup.status().mode, Mode::Estop);
+        for &node in &nodes {
+            r.sims.inject(node, Fault::DelaySdoReplies(Duration::ZERO));
+        }
+    }
+    // A reset still enables them.
+    r.sup.request(Request::Reset).await.unwrap();
+    wait_for(&r.sup, 3.0, |s| all_enabled(s) && s.mode == Mode::Manual).await;
+    assert!(sim_states(&r).await.iter().all(|&s| s == State::OperationEnabled));
+}
+
 /// host_cascade: an E-stop stops every drive (velocity 0 with the quick stop), and a host
 /// whose heartbeat stops leaves the drives faulting by themselves (0x1016 watches it).
 #[tokio::test(start_paused = true)]

@@ -30,6 +30,7 @@ pub fn render(status: &Status, bus: &BusCounters) -> String {
         ("morphd_sdo_timeouts_total", "SDO requests that timed out.", bus.sdo_timeouts),
         ("morphd_sdo_aborts_total", "SDO transfers the drive aborted.", bus.sdo_aborts),
         ("morphd_sdo_protocol_errors_total", "SDO transfers ended by a protocol error.", bus.sdo_protocol_errors),
+        ("morphd_sdo_gated_total", "Powering controlwords not sent because an E-stop stood.", bus.sdo_gated),
         (
             "morphd_sdo_stale_replies_total",
             "SDO replies dropped: they answered no request in progress.",

@@ -69,6 +69,8 @@ pub(crate) enum Command {
     Unwatch(NodeId),
     StartSync(Duration),
     StopSync,
+    /// Open (true) or close the power gate (`Master::set_power_gate`).
+    PowerGate(bool),
     StartHeartbeat { node: NodeId, period: Duration },
     StopHeartbeat,
     Subscribe(mpsc::UnboundedSender<MasterEvent>),
@@ -216,6 +218,10 @@ async fn run(
                         master.start_sync(period, t);
                     }
                     Command::StopSync => master.stop_sync(),
+                    Command::PowerGate(open) => {
+                        tracing::debug!(bus = link.name(), "power gate {}", if open { "open" } else { "closed" });
+                        master.set_power_gate(open);
+                    }
                     Command::StartHeartbeat { node, period } => master.start_heartbeat(node, period, t),
                     Command::StopHeartbeat => master.stop_heartbeat(),
                     Command::Subscribe(tx) => out.subscribers.push(tx),

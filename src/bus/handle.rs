@@ -112,6 +112,14 @@ impl BusHandle {
         self.download(node, object, data).await
     }
 
+    /// Opens or closes the power gate: while it is closed (an E-stop stands) no SDO
+    /// download of a controlword that powers a drive is sent; each fails at once with
+    /// `SdoError::Gated`, and so does any already waiting in the driver. Commands reach
+    /// the driver in order, so frames sent after this call see the gate as set.
+    pub fn set_power_gate(&self, open: bool) -> Result<(), RequestError> {
+        self.command(Command::PowerGate(open))
+    }
+
     /// Writes a value checked against its dictionary entry (type and limits) first.
     pub async fn write_entry(&self, node: NodeId, entry: &Entry, value: &Value) -> Result<(), RequestError> {
         entry.check(value, Some(node.get())).map_err(|source| RequestError::Refused { node, source })?;

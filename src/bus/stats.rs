@@ -36,6 +36,8 @@ pub struct BusCounters {
     pub sdo_aborts: u64,
     /// Ended by a protocol error on our side (abort sent).
     pub sdo_protocol_errors: u64,
+    /// Powering controlwords refused by the closed power gate (an E-stop stood).
+    pub sdo_gated: u64,
     pub sdo_stale_replies: u64,
     pub sync_sent: u64,
     /// The latest interval between two SYNCs sent, and the largest deviation from the
@@ -75,6 +77,7 @@ impl BusCounters {
             Err(SdoError::Timeout { .. }) => self.sdo_timeouts += 1,
             Err(SdoError::Aborted { .. }) => self.sdo_aborts += 1,
             Err(SdoError::Protocol { .. }) => self.sdo_protocol_errors += 1,
+            Err(SdoError::Gated { .. }) => self.sdo_gated += 1,
         }
     }
 }

@@ -61,6 +61,9 @@ pub struct Master {
     stale_before: u64,
     transmit: VecDeque<Frame>,
     events: VecDeque<MasterEvent>,
+    /// Closed while an E-stop stands: no SDO download of a controlword that powers a
+    /// drive leaves the master (`SdoError::Gated`).
+    power_gate_closed: bool,
 }
 
 impl Master {
@@ -75,6 +78,7 @@ impl Master {
             stale_before: 0,
             transmit: VecDeque::new(),
             events: VecDeque::new(),
+            power_gate_closed: false,
         }
     }
 
@@ -104,9 +108,31 @@ impl Master {
     pub fn sdo(&mut self, node: NodeId, request: SdoRequest, now: Instant) -> RequestId {
         self.next_request += 1;
         let id = RequestId(self.next_request);
-        self.client(node).submit(id, request, now);
+        match request.powering_controlword() {
+            Some(word) if self.power_gate_closed => self.client(node).refuse(id, &request, word),
+            _ => self.client(node).submit(id, request, now),
+        }
         self.collect_client(node);
         id
+    }
+
+    /// Opens or closes the power gate. Closing it fails every queued request that would
+    /// power a drive; while closed, such requests fail at once and nothing is sent.
+    pub fn set_power_gate(&mut self, open: bool) {
+        self.power_gate_closed = !open;
+        if open {
+            return;
+        }
+        for i in 1..=127u8 {
+            if let Some(c) = self.clients[usize::from(i)].as_mut() {
+                c.fail_queued_powering();
+                self.collect_client(NodeId::new(i).expect("1..=127"));
+            }
+        }
+    }
+
+    pub fn power_gate_open(&self) -> bool {
+        !self.power_gate_closed
     }
 
     /// The link went down: every SDO transfer in progress is forgotten (its requester is
@@ -240,7 +266,7 @@ impl Master {
 mod tests {
     use super::*;
     use crate::canopen::ObjectIndex;
-    use crate::canopen::sdo::SdoReply;
+    use crate::canopen::sdo::{SdoError, SdoReply};
 
     fn n(x: u8) -> NodeId {
         NodeId::new(x).unwrap()
@@ -271,6 +297,42 @@ mod tests {
         assert!(matches!(&ev[3], MasterEvent::Sdo { node, completion } if *node == n(1) && completion.id == a));
         assert_eq!(ev[4], MasterEvent::Heartbeat(HeartbeatEvent::BootUp(n(3))));
         assert!(matches!(ev[5], MasterEvent::Other(_)));
+    }
+
+    #[test]
+    fn a_closed_power_gate_fails_powering_controlwords_queued_or_new_and_passes_the_rest() {
+        let t = Instant::now();
+        let mut m = Master::new(SdoConfig::default());
+        let cw = crate::od::objects::CONTROLWORD;
+        let word = |w: u16| SdoRequest::Download(cw, w.to_le_bytes().to_vec());
+        // Node 1 busy with a read: its enable write waits in the queue behind it.
+        m.sdo(n(1), SdoRequest::Upload(ObjectIndex::new(0x6041, 0)), t);
+        let queued = m.sdo(n(1), word(0x000F), t);
+        let stop_queued = m.sdo(n(1), word(0x0002), t);
+        assert_eq!(std::iter::from_fn(|| m.poll_transmit()).count(), 1, "only the read is on the wire");
+        m.set_power_gate(false);
+        let refused = m.sdo(n(2), word(0x0007), t);
+        let stop = m.sdo(n(2), word(0x0002), t);
+        let ev: Vec<MasterEvent> = std::iter::from_fn(|| m.poll_event()).collect();
+        let failed: Vec<RequestId> = ev
+            .iter()
+            .filter_map(|e| match e {
+                MasterEvent::Sdo { completion, .. } if matches!(completion.result, Err(SdoError::Gated { .. })) => {
+                    Some(completion.id)
+                }
+                _ => None,
+            })
+            .collect();
+        assert_eq!(failed, vec![queued, refused], "{ev:?}");
+        // The quick stop to node 2 goes out at once; node 1's waits for its read.
+        let sent: Vec<(u16, Vec<u8>)> =
+            std::iter::from_fn(|| m.poll_transmit()).map(|f| (f.raw_id(), f.data().to_vec())).collect();
+        assert_eq!(sent, vec![(0x602, vec![0x2B, 0x40, 0x60, 0x00, 0x02, 0x00, 0, 0])]);
+        assert!(!m.power_gate_open());
+        let _ = (stop_queued, stop);
+        m.set_power_gate(true);
+        m.sdo(n(3), word(0x000F), t);
+        assert_eq!(m.poll_transmit().map(|f| f.raw_id()), Some(0x603), "open again: sent");
     }
 
     #[test]

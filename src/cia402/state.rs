@@ -158,6 +158,12 @@ impl Command {
             _ => Command::DisableVoltage, // bit 1 clear
         })
     }
+
+    /// Whether controlword `cw` can power a drive's motor (switch on, enable operation):
+    /// what no one may send while an E-stop stands.
+    pub fn powers(cw: u16) -> bool {
+        matches!(Command::decode(cw, 0), Some(Command::SwitchOn | Command::SwitchOnEnable))
+    }
 }
 
 /// The result of applying a command to a state.

@@ -34,22 +34,29 @@ pub enum ProcedureError {
 #[error("{}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))]
 pub struct ProcedureErrors(pub Vec<ProcedureError>);
 
-/// Runs `f` on every node concurrently; all errors, together.
+/// Runs `f` on every node concurrently; all errors, together, in the order of `nodes`.
+/// The per-drive tasks live in a `JoinSet`: dropping this future (an E-stop aborting the
+/// job that awaits it) aborts every one of them, so no drive's procedure outlives it.
 pub async fn on_all<F, Fut>(nodes: &[NodeId], f: F) -> Result<(), ProcedureErrors>
 where
     F: Fn(NodeId) -> Fut,
     Fut: Future<Output = Result<(), ProcedureError>> + Send + 'static,
 {
-    let tasks: Vec<_> = nodes.iter().map(|&n| tokio::spawn(f(n))).collect();
+    let mut tasks = tokio::task::JoinSet::new();
+    for (i, &n) in nodes.iter().enumerate() {
+        let fut = f(n);
+        tasks.spawn(async move { (i, fut.await) });
+    }
     let mut errors = Vec::new();
-    for t in tasks {
-        match t.await {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => errors.push(e),
+    while let Some(joined) = tasks.join_next().await {
+        match joined {
+            Ok((_, Ok(()))) => {}
+            Ok((i, Err(e))) => errors.push((i, e)),
             Err(e) => panic!("a drive procedure task failed: {e}"),
         }
     }
-    if errors.is_empty() { Ok(()) } else { Err(ProcedureErrors(errors)) }
+    errors.sort_by_key(|(i, _)| *i);
+    if errors.is_empty() { Ok(()) } else { Err(ProcedureErrors(errors.into_iter().map(|(_, e)| e).collect())) }
 }
 
 async fn statusword(h: &BusHandle, node: NodeId) -> Result<u16, RequestError> {

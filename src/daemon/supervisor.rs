@@ -156,22 +156,15 @@ async fn run_job(h: BusHandle, config: Arc<Config>, od: Arc<ObjectDictionary>, j
         Job::Rereference(list) => {
             let timeout = config.supervision.enable_timeout;
             let mode = plan::mode_of(config.control.strategy);
-            let tasks: Vec<_> = list
-                .into_iter()
-                .map(|(n, counts)| {
-                    let h = h.clone();
-                    tokio::spawn(async move { procedures::rereference_drive(&h, n, counts, timeout, mode).await })
-                })
-                .collect();
-            let mut errors = Vec::new();
-            for t in tasks {
-                match t.await {
-                    Ok(Ok(())) => {}
-                    Ok(Err(e)) => errors.push(e.to_string()),
-                    Err(e) => errors.push(format!("re-referencing task: {e}")),
-                }
-            }
-            if errors.is_empty() { Ok(()) } else { Err(JobFailure::Procedure(errors.join("; "))) }
+            let counts: std::collections::HashMap<NodeId, i32> = list.iter().copied().collect();
+            let nodes: Vec<NodeId> = list.iter().map(|(n, _)| *n).collect();
+            procedures::on_all(&nodes, move |n| {
+                let h = h.clone();
+                let c = counts[&n];
+                async move { procedures::rereference_drive(&h, n, c, timeout, mode).await }
+            })
+            .await
+            .map_err(|e| JobFailure::Procedure(e.to_string()))
         }
         Job::Recommission(nodes) => {
             if nodes.is_empty() {
@@ -307,6 +300,7 @@ pub async fn start(
         published,
         history,
         recording_failure_noted: false,
+        gate_open: true,
     };
     tokio::spawn(shell.run(events, rx, shutdown_rx, tap, job_rx, stop_rx));
     Ok(handle)
@@ -328,6 +322,8 @@ struct Shell {
     published: broadcast::Sender<Arc<Status>>,
     history: Arc<Mutex<History>>,
     recording_failure_noted: bool,
+    /// The power gate as last set in the bus driver (`Core::power_allowed`).
+    gate_open: bool,
 }
 
 /// The quick stop controlword by SDO, then the statusword: for a drive that may ignore
@@ -352,8 +348,17 @@ impl Shell {
         }
     }
 
-    /// Executes everything the core asked, then publishes its status.
+    /// Executes everything the core asked, then publishes its status. The power gate
+    /// follows the core first: an E-stop closes it before its quick stop is sent, so no
+    /// powering controlword of a procedure still in flight leaves after the stop.
     async fn drain(&mut self) {
+        let open = self.core.power_allowed();
+        if open != self.gate_open {
+            self.gate_open = open;
+            if self.h.set_power_gate(open).is_err() {
+                self.core.log("the bus driver has stopped: the power gate could not be set".into());
+            }
+        }
         while let Some(action) = self.core.poll_action() {
             match action {
                 Action::Send(frames) => {

@@ -10,7 +10,7 @@ use super::AbortCode;
 use super::wire::{self, CS_ABORT, Payload, ServerCommand as Sc, TOGGLE, block};
 use crate::canopen::frame::Frame;
 use crate::canopen::{NodeId, ObjectIndex, cob};
-use crate::od::objects::{RESTORE_ALL, STORE_ALL};
+use crate::od::objects::{CONTROLWORD, RESTORE_ALL, STORE_ALL};
 
 /// Client settings.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -69,6 +69,18 @@ pub enum SdoRequest {
 }
 
 impl SdoRequest {
+    /// The controlword this request writes, if it downloads one that powers the drive
+    /// (switch on, enable operation).
+    pub fn powering_controlword(&self) -> Option<u16> {
+        match self {
+            SdoRequest::Download(o, data) | SdoRequest::BlockDownload(o, data) if *o == CONTROLWORD => {
+                let word = u16::from_le_bytes([*data.first()?, *data.get(1).unwrap_or(&0)]);
+                crate::cia402::Command::powers(word).then_some(word)
+            }
+            _ => None,
+        }
+    }
+
     pub fn object(&self) -> ObjectIndex {
         match self {
             SdoRequest::Upload(o)
@@ -94,6 +106,9 @@ pub enum SdoError {
     Timeout { node: NodeId, object: ObjectIndex, attempts: u32, timeout: Duration },
     #[error("node {node}, {object}: {detail}; abort {code} sent")]
     Protocol { node: NodeId, object: ObjectIndex, code: AbortCode, detail: String },
+    /// Never sent: the controlword would power the drive while an E-stop stands.
+    #[error("node {node}, {object}: controlword 0x{word:04X} not sent: an E-stop stands, no drive is powered before a reset")]
+    Gated { node: NodeId, object: ObjectIndex, word: u16 },
 }
 
 impl SdoError {
@@ -102,6 +117,8 @@ impl SdoError {
         match self {
             SdoError::Aborted { code, .. } | SdoError::Protocol { code, .. } => *code,
             SdoError::Timeout { .. } => AbortCode::TIMEOUT,
+            // Nothing went on the wire; this is the code a device gives for the same cause.
+            SdoError::Gated { .. } => AbortCode::CANNOT_STORE_STATE,
         }
     }
 }
@@ -217,6 +234,30 @@ impl SdoClient {
 
     pub fn poll_transmit(&mut self) -> Option<Frame> {
         self.transmit.pop_front()
+    }
+
+    /// Fails every queued (not yet sent) request that would power the drive: an E-stop
+    /// closed the power gate. A transfer already on the wire cannot be called back.
+    pub fn fail_queued_powering(&mut self) {
+        let node = self.node;
+        let mut kept = VecDeque::new();
+        for (id, request) in self.queue.drain(..) {
+            match request.powering_controlword() {
+                Some(word) => self.done.push_back(SdoCompletion {
+                    id,
+                    object: request.object(),
+                    result: Err(SdoError::Gated { node, object: request.object(), word }),
+                }),
+                None => kept.push_back((id, request)),
+            }
+        }
+        self.queue = kept;
+    }
+
+    /// Fails `request` at once, without sending it (the power gate is closed).
+    pub fn refuse(&mut self, id: RequestId, request: &SdoRequest, word: u16) {
+        let object = request.object();
+        self.done.push_back(SdoCompletion { id, object, result: Err(SdoError::Gated { node: self.node, object, word }) });
     }
 
     pub fn poll_completion(&mut self) -> Option<SdoCompletion> {

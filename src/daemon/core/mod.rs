@@ -284,6 +284,13 @@ impl Core {
         );
     }
 
+    /// Whether a controlword that powers a drive may leave morphd now: never while an
+    /// E-stop stands (only the operator's reset, whose job leaves it, may enable), nor
+    /// once the shutdown has begun.
+    pub fn power_allowed(&self) -> bool {
+        !self.shutting_down && (self.mode != Mode::Estop || matches!(self.job, Some(Job::Reset { .. })))
+    }
+
     /// Watching for drives that go their own way: not in E-stop, no job, not stopping.
     fn supervising(&self) -> bool {
         self.job.is_none() && !self.shutting_down && self.mode != Mode::Estop
