@@ -432,6 +432,35 @@ async fn an_estop_during_any_procedure_leaves_every_drive_unpowered_until_a_rese
     assert!(sim_states(&r).await.iter().all(|&s| s == State::OperationEnabled));
 }
 
+/// Two manual set-points 15 ms apart (more than one SYNC period, so the bus budget admits
+/// both) are both taken by every drive: the second is sent at the handshake's next edge.
+/// It used to be lost in 9 of 10 trials (a stale set-point acknowledge taken for its own).
+/// 10 trials with the trim off, each ending where the second set-point points.
+#[tokio::test(start_paused = true)]
+async fn two_set_points_15_ms_apart_are_both_taken_by_every_drive() {
+    let mut config = morphd::config::builtin();
+    config.supervision.lvdt_trim_per_s = 0.0;
+    let r = rig_with(config, None).await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    for trial in 0..10u32 {
+        let a = 0.2 + 0.1 * f64::from(trial % 4);
+        let b = a + 0.3;
+        r.sup.request(Request::Setpoint(vec![a; 4])).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(15)).await;
+        r.sup.request(Request::Setpoint(vec![b; 4])).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        for d in &morphd::config::builtin().drives {
+            let p = r.sims.snapshot(d.node_id).await.unwrap().position_mm;
+            assert!(
+                (p - b).abs() < 0.01,
+                "trial {trial}: node {} at {p:.4} mm, the second set-point was {b}",
+                d.node_id
+            );
+        }
+        assert_eq!(r.sup.status().mode, Mode::Manual, "trial {trial}: no fault");
+    }
+}
+
 /// host_cascade: an E-stop stops every drive (velocity 0 with the quick stop), and a host
 /// whose heartbeat stops leaves the drives faulting by themselves (0x1016 watches it).
 #[tokio::test(start_paused = true)]

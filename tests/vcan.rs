@@ -41,7 +41,8 @@ fn lane_config() -> &'static str {
         let text = morphd::config::WING_TOML
             .replace("heartbeat_loss_factor = 3", "heartbeat_loss_factor = 10")
             .replace("sdo_timeout_ms = 200", "sdo_timeout_ms = 1000")
-            .replace("max_missed_feedback = 3", "max_missed_feedback = 100")
+            .replace("host_feedback_timeout_ms = 100", "host_feedback_timeout_ms = 1000")
+            .replace("setpoint_ack_timeout_ms = 250", "setpoint_ack_timeout_ms = 2000")
             .replace(
                 "flight_cases = \"flight-cases.csv\"",
                 &format!("flight_cases = {:?}", root.join("configs/flight-cases.csv")),

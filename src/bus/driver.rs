@@ -62,16 +62,32 @@ impl Tapped {
 }
 
 pub(crate) enum Command {
-    Sdo { node: NodeId, request: SdoRequest, reply: oneshot::Sender<Result<SdoReply, RequestError>> },
-    Send { frames: Vec<Frame>, done: oneshot::Sender<Result<(), RequestError>> },
-    Nmt { command: NmtCommand, target: Option<NodeId> },
-    Watch { node: NodeId, rule: HeartbeatRule },
+    Sdo {
+        node: NodeId,
+        request: SdoRequest,
+        reply: oneshot::Sender<Result<SdoReply, RequestError>>,
+    },
+    Send {
+        frames: Vec<Frame>,
+        done: oneshot::Sender<Result<(), RequestError>>,
+    },
+    Nmt {
+        command: NmtCommand,
+        target: Option<NodeId>,
+    },
+    Watch {
+        node: NodeId,
+        rule: HeartbeatRule,
+    },
     Unwatch(NodeId),
     StartSync(Duration),
     StopSync,
     /// Open (true) or close the power gate (`Master::set_power_gate`).
     PowerGate(bool),
-    StartHeartbeat { node: NodeId, period: Duration },
+    StartHeartbeat {
+        node: NodeId,
+        period: Duration,
+    },
     StopHeartbeat,
     Subscribe(mpsc::UnboundedSender<MasterEvent>),
     Tap(mpsc::UnboundedSender<Tapped>),

@@ -194,8 +194,14 @@ pub struct Control {
     pub feedback: Feedback,
     /// K_Pp of the host loop, 1/s: a speed reference per position error (paper, Eq. 25).
     pub position_kp_per_s: f64,
-    /// Feedback TPDOs a drive may miss in a row (the host holds it) before a quick stop.
-    pub max_missed_feedback: u32,
+    /// `host_cascade`: how long a drive's feedback TPDO may be late before a quick stop;
+    /// the host holds the drive (velocity 0) at the first late one, since it closes the
+    /// loop. Protects against a drive moving on a stale velocity.
+    pub host_feedback_timeout: Duration,
+    /// Profile position: how long a drive may take to raise set-point acknowledge
+    /// (statusword bit 12) after bit 4 went high, or to lower it after bit 4 went low,
+    /// before it is a fault. Protects against a set-point the drive never took.
+    pub setpoint_ack_timeout: Duration,
 }
 
 impl Default for Control {
@@ -204,7 +210,8 @@ impl Default for Control {
             strategy: Strategy::DrivePosition,
             feedback: Feedback::Lvdt,
             position_kp_per_s: 2.0,
-            max_missed_feedback: 3,
+            host_feedback_timeout: Duration::from_millis(100),
+            setpoint_ack_timeout: Duration::from_millis(250),
         }
     }
 }

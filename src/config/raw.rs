@@ -30,7 +30,10 @@ pub struct RawControl {
     pub strategy: Option<S<String>>,
     pub feedback: Option<S<String>>,
     pub position_kp_per_s: Option<S<f64>>,
+    /// Replaced by `host_feedback_timeout_ms`: kept to say so.
     pub max_missed_feedback: Option<S<i64>>,
+    pub host_feedback_timeout_ms: Option<S<i64>>,
+    pub setpoint_ack_timeout_ms: Option<S<i64>>,
 }
 
 #[derive(Debug, Default, Deserialize)]

@@ -128,6 +128,16 @@ impl Validator<'_> {
 
     fn control(&self, c: &RawControl) -> R<Control> {
         let d = Control::default();
+        if let Some(v) = &c.max_missed_feedback {
+            // Supervision counts time, not frames (a host stall delays frames, not time).
+            return Err(self.err(
+                v,
+                "control.max_missed_feedback",
+                "this key counted SYNC periods and is gone: use control.host_feedback_timeout_ms (host_cascade, \
+                 10..=5000 ms, default 100); in drive_position a late feedback is a fault only after the drives' \
+                 own watch of the master (network.master_heartbeat_ms x network.heartbeat_loss_factor)",
+            ));
+        }
         let strategy = match &c.strategy {
             None => d.strategy,
             Some(v) => Strategy::parse(v.get_ref()).ok_or_else(|| {
@@ -159,9 +169,17 @@ impl Validator<'_> {
                 Some(v) => self.positive(v, "control.position_kp_per_s", "1/s")?,
                 None => d.position_kp_per_s,
             },
-            max_missed_feedback: match &c.max_missed_feedback {
-                Some(v) => self.int_in(v, "control.max_missed_feedback", 1, 100, "SYNC periods")? as u32,
-                None => d.max_missed_feedback,
+            host_feedback_timeout: match &c.host_feedback_timeout_ms {
+                Some(v) => {
+                    Duration::from_millis(self.int_in(v, "control.host_feedback_timeout_ms", 10, 5000, "ms")? as u64)
+                }
+                None => d.host_feedback_timeout,
+            },
+            setpoint_ack_timeout: match &c.setpoint_ack_timeout_ms {
+                Some(v) => {
+                    Duration::from_millis(self.int_in(v, "control.setpoint_ack_timeout_ms", 20, 10000, "ms")? as u64)
+                }
+                None => d.setpoint_ack_timeout,
             },
         })
     }

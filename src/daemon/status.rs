@@ -61,6 +61,8 @@ pub struct Counters {
     pub emcy: u64,
     pub setpoints_accepted: u64,
     pub setpoints_refused: u64,
+    /// Accepted set-points replaced by a later one before the drives took them.
+    pub setpoints_superseded: u64,
 }
 
 /// The bus under the drives, as the supervisor last heard from its driver.

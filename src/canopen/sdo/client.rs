@@ -107,7 +107,9 @@ pub enum SdoError {
     #[error("node {node}, {object}: {detail}; abort {code} sent")]
     Protocol { node: NodeId, object: ObjectIndex, code: AbortCode, detail: String },
     /// Never sent: the controlword would power the drive while an E-stop stands.
-    #[error("node {node}, {object}: controlword 0x{word:04X} not sent: an E-stop stands, no drive is powered before a reset")]
+    #[error(
+        "node {node}, {object}: controlword 0x{word:04X} not sent: an E-stop stands, no drive is powered before a reset"
+    )]
     Gated { node: NodeId, object: ObjectIndex, word: u16 },
 }
 
@@ -257,7 +259,11 @@ impl SdoClient {
     /// Fails `request` at once, without sending it (the power gate is closed).
     pub fn refuse(&mut self, id: RequestId, request: &SdoRequest, word: u16) {
         let object = request.object();
-        self.done.push_back(SdoCompletion { id, object, result: Err(SdoError::Gated { node: self.node, object, word }) });
+        self.done.push_back(SdoCompletion {
+            id,
+            object,
+            result: Err(SdoError::Gated { node: self.node, object, word }),
+        });
     }
 
     pub fn poll_completion(&mut self) -> Option<SdoCompletion> {

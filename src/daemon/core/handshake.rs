@@ -1,40 +1,157 @@
-//! The CiA 402 set-point handshake of profile position mode, per drive: the controlword's
-//! new set-point bit (4) goes high with the targets; the drive answers with set-point
-//! acknowledge (statusword bit 12); then bit 4 goes low again, so the next set-point is
-//! an edge. A drive that does not acknowledge in time is a fault. Bookkeeping only: the
-//! core sends the frames.
+//! The CiA 402 set-point handshake of profile position mode, per drive, as the drive
+//! really samples and applies: at each SYNC it first samples its TPDOs, then applies
+//! the RPDO received since the last SYNC (the last one wins). So:
+//!
+//! 1. `Idle`: bit 4 low, and the drive has shown set-point acknowledge (statusword bit
+//!    12) low since. A new set-point may go out (bit 4 high) only when every drive is
+//!    idle: the last RPDO each drive got has been applied, so no drive ever gets two
+//!    RPDO1 frames between two SYNCs, and all take the targets at the same SYNC.
+//! 2. `Raised`: bit 4 high sent. Bit 12 was low before, so the first TPDO showing it
+//!    high is a real 0 -> 1 change, seen after the SYNC that carried the set-point; a
+//!    TPDO sampled before that SYNC still shows it low and changes nothing.
+//! 3. `Lowered`: the acknowledge came; bit 4 low sent. The drive lowers bit 12 once it
+//!    has applied that (at least one SYNC later); the first TPDO showing it low makes
+//!    the drive idle again.
+//!
+//! A drive that does not raise bit 12 within the budget, or keeps it high after bit 4
+//! went low, is reported once. Bookkeeping only: the core sends the frames.
 
 use std::time::{Duration, Instant};
 
-/// One set-point in flight.
+/// Where one drive is in the handshake.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    Idle,
+    /// Bit 4 high sent at `since`; waiting for bit 12 to rise.
+    Raised {
+        since: Instant,
+        reported: bool,
+    },
+    /// Bit 4 low sent at `since`; waiting for bit 12 to fall.
+    Lowered {
+        since: Instant,
+        reported: bool,
+    },
+}
+
+/// What a TPDO's bit 12 asks of the core for one drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    Nothing,
+    /// The drive acknowledged (or shows a stale acknowledge): send it bit 4 low.
+    Lower,
+}
+
+/// A drive late in the handshake.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Late {
+    /// Bit 12 never rose after bit 4 went high.
+    NoAcknowledge,
+    /// Bit 12 stayed high after bit 4 went low.
+    KeepsAcknowledge,
+}
+
 #[derive(Debug, Clone)]
 pub struct Handshake {
-    since: Instant,
-    /// Per drive: still waiting for its acknowledge.
-    waiting: Vec<bool>,
+    phases: Vec<Phase>,
+    /// Per drive: it acknowledged the set-point last raised (so its "target reached" is
+    /// about that set-point).
+    acked: Vec<bool>,
+    /// Per drive: left out of set-points (quick-stopped alone, until a reset).
+    excluded: Vec<bool>,
 }
 
 impl Handshake {
-    pub fn new(drives: usize, now: Instant) -> Handshake {
-        Handshake { since: now, waiting: vec![true; drives] }
+    /// Every drive idle: after an enable by SDO (applied at once, bit 4 low) nothing is in
+    /// flight.
+    pub fn new(drives: usize) -> Handshake {
+        Handshake { phases: vec![Phase::Idle; drives], acked: vec![false; drives], excluded: vec![false; drives] }
     }
 
-    /// Drive `index` showed set-point acknowledge: true the first time (clear its bit 4).
-    pub fn ack(&mut self, index: usize) -> bool {
-        std::mem::take(&mut self.waiting[index])
+    /// Leaves drive `index` out of set-points (`true`) or takes it back: an excluded
+    /// drive is idle and raises nothing.
+    pub fn exclude(&mut self, index: usize, excluded: bool) {
+        self.excluded[index] = excluded;
+        self.phases[index] = Phase::Idle;
     }
 
-    /// Every drive has acknowledged.
-    pub fn done(&self) -> bool {
-        !self.waiting.iter().any(|&w| w)
+    pub fn excluded(&self, index: usize) -> bool {
+        self.excluded[index]
     }
 
-    /// The drives still waiting once `timeout` has passed.
-    pub fn overdue(&self, now: Instant, timeout: Duration) -> Vec<usize> {
-        if now.saturating_duration_since(self.since) < timeout {
-            return Vec::new();
+    /// Forget what was in flight (a quick stop, an enable, a homing ended).
+    pub fn reset(&mut self) {
+        self.phases.iter_mut().for_each(|p| *p = Phase::Idle);
+    }
+
+    pub fn phase(&self, index: usize) -> Phase {
+        self.phases[index]
+    }
+
+    /// Whether a new set-point may go out now.
+    pub fn ready(&self) -> bool {
+        self.phases.iter().all(|p| *p == Phase::Idle)
+    }
+
+    /// Whether drive `index` acknowledged the set-point last raised.
+    pub fn acked(&self, index: usize) -> bool {
+        self.acked[index]
+    }
+
+    /// A new set-point went out to every drive with bit 4 high.
+    pub fn raise(&mut self, now: Instant) {
+        assert!(self.ready(), "a set-point is raised only when every drive is idle");
+        for (i, p) in self.phases.iter_mut().enumerate() {
+            if !self.excluded[i] {
+                *p = Phase::Raised { since: now, reported: false };
+            }
         }
-        (0..self.waiting.len()).filter(|&i| self.waiting[i]).collect()
+        self.acked.iter_mut().for_each(|a| *a = false);
+    }
+
+    /// Drive `index`'s TPDO showed bit 12 as `bit12`.
+    pub fn observe(&mut self, index: usize, bit12: bool, now: Instant) -> Step {
+        if self.excluded[index] {
+            return Step::Nothing;
+        }
+        let p = &mut self.phases[index];
+        match (*p, bit12) {
+            (Phase::Raised { .. }, true) => {
+                self.acked[index] = true;
+                *p = Phase::Lowered { since: now, reported: false };
+                Step::Lower
+            }
+            // An acknowledge nobody waits for (left over from before a procedure, or a
+            // set-point of someone else): bit 4 goes low so the next set-point is an edge.
+            (Phase::Idle, true) => {
+                *p = Phase::Lowered { since: now, reported: false };
+                Step::Lower
+            }
+            (Phase::Lowered { .. }, false) => {
+                *p = Phase::Idle;
+                Step::Nothing
+            }
+            _ => Step::Nothing,
+        }
+    }
+
+    /// The drives late by more than `budget`, each reported once per phase.
+    pub fn overdue(&mut self, now: Instant, budget: Duration) -> Vec<(usize, Late)> {
+        let mut out = Vec::new();
+        for (i, p) in self.phases.iter_mut().enumerate() {
+            match p {
+                Phase::Raised { since, reported } if !*reported && now.saturating_duration_since(*since) >= budget => {
+                    *reported = true;
+                    out.push((i, Late::NoAcknowledge));
+                }
+                Phase::Lowered { since, reported } if !*reported && now.saturating_duration_since(*since) >= budget => {
+                    *reported = true;
+                    out.push((i, Late::KeepsAcknowledge));
+                }
+                _ => {}
+            }
+        }
+        out
     }
 }
 
@@ -43,18 +160,65 @@ mod tests {
     use super::*;
 
     #[test]
-    fn each_drive_acknowledges_once_and_the_late_ones_are_named() {
+    fn a_stale_low_changes_nothing_and_each_phase_needs_its_own_edge() {
         let t0 = Instant::now();
-        let mut h = Handshake::new(3, t0);
-        assert!(h.ack(1));
-        assert!(!h.ack(1), "a second acknowledge changes nothing");
-        assert!(!h.done());
-        let timeout = Duration::from_millis(40);
-        assert!(h.overdue(t0 + Duration::from_millis(39), timeout).is_empty());
-        assert_eq!(h.overdue(t0 + timeout, timeout), vec![0, 2]);
-        h.ack(0);
-        h.ack(2);
-        assert!(h.done());
-        assert!(h.overdue(t0 + timeout, timeout).is_empty());
+        let ms = |m| t0 + Duration::from_millis(m);
+        let mut h = Handshake::new(2);
+        assert!(h.ready());
+        h.raise(t0);
+        assert!(!h.ready());
+        // The TPDO sampled before the SYNC that carried bit 4 still shows bit 12 low.
+        assert_eq!(h.observe(0, false, ms(2)), Step::Nothing);
+        assert_eq!(h.observe(0, true, ms(12)), Step::Lower);
+        assert!(h.acked(0) && !h.acked(1));
+        // The TPDO of the SYNC that applies bit 4 low was sampled before it: still high.
+        assert_eq!(h.observe(0, true, ms(22)), Step::Nothing);
+        assert_eq!(h.phase(0), Phase::Lowered { since: ms(12), reported: false });
+        assert_eq!(h.observe(0, false, ms(32)), Step::Nothing);
+        assert_eq!(h.phase(0), Phase::Idle);
+        assert!(!h.ready(), "drive 1 has not acknowledged");
+        assert_eq!(h.observe(1, true, ms(12)), Step::Lower);
+        assert_eq!(h.observe(1, false, ms(32)), Step::Nothing);
+        assert!(h.ready());
+    }
+
+    #[test]
+    fn late_drives_are_named_once_by_what_they_failed() {
+        let t0 = Instant::now();
+        let ms = |m| t0 + Duration::from_millis(m);
+        let budget = Duration::from_millis(100);
+        let mut h = Handshake::new(3);
+        h.raise(t0);
+        h.observe(1, true, ms(10));
+        h.observe(2, true, ms(10));
+        h.observe(2, false, ms(30));
+        assert!(h.overdue(ms(99), budget).is_empty());
+        assert_eq!(h.overdue(ms(100), budget), vec![(0, Late::NoAcknowledge)]);
+        assert_eq!(h.overdue(ms(110), budget), vec![(1, Late::KeepsAcknowledge)]);
+        assert!(h.overdue(ms(500), budget).is_empty(), "once");
+    }
+
+    #[test]
+    fn an_excluded_drive_takes_no_set_point_and_holds_up_no_other() {
+        let t0 = Instant::now();
+        let mut h = Handshake::new(2);
+        h.exclude(1, true);
+        h.raise(t0);
+        assert_eq!(h.phase(1), Phase::Idle);
+        assert_eq!(h.observe(1, true, t0), Step::Nothing);
+        h.observe(0, true, t0);
+        h.observe(0, false, t0);
+        assert!(h.ready());
+        assert!(h.overdue(t0 + Duration::from_secs(9), Duration::from_millis(1)).is_empty());
+    }
+
+    #[test]
+    fn a_stray_acknowledge_while_idle_lowers_bit_4_before_the_next_set_point() {
+        let t0 = Instant::now();
+        let mut h = Handshake::new(1);
+        assert_eq!(h.observe(0, true, t0), Step::Lower);
+        assert!(!h.ready(), "not before the drive shows bit 12 low");
+        h.observe(0, false, t0);
+        assert!(h.ready());
     }
 }

@@ -11,7 +11,9 @@ pub mod host_loop;
 mod link;
 pub mod policy;
 mod reference;
+mod setpoint;
 pub mod trim;
+pub mod watch;
 
 use std::collections::{BTreeSet, VecDeque};
 use std::sync::Arc;
@@ -21,7 +23,6 @@ use super::feedback::{Feedback, FeedbackDecoder};
 use super::flight_cases::FlightCaseTable;
 use super::recorder::Counts;
 use super::request::{Refusal, Request};
-use super::setpoints;
 use super::status::{BusStatus, Counters, DriveStatus, LOG_LINES, Mode, Status};
 use crate::canopen::heartbeat::HeartbeatEvent;
 use crate::canopen::master::MasterEvent;
@@ -33,7 +34,7 @@ use crate::cia402::{State, controlword as cw, statusword as sw};
 use crate::config::{Config, Feedback as FeedbackSource, Strategy};
 use crate::od::Value;
 use handshake::Handshake;
-use host_loop::{FeedbackWatch, Missed};
+use watch::{FeedbackWatch, Lateness};
 
 /// The period of the LVDT trim.
 pub const TICK: Duration = Duration::from_millis(50);
@@ -116,21 +117,16 @@ pub struct Core {
     bus: BusStatus,
     counters: Counters,
     drives: Vec<DriveStatus>,
-    /// Per drive: feedback has shown it moving (target not reached) since the last
-    /// set-point, so a "target reached" is about that set-point.
-    seen_moving: Vec<bool>,
     /// The operator's setpoints (dY_opt), while they stand.
     desired: Option<Vec<f64>>,
     trim: Vec<f64>,
     /// What was last sent to the drives.
     sent: Vec<f64>,
-    /// A new set-point in flight: each drive's bit 4 goes low at its acknowledge.
-    handshake: Option<Handshake>,
-    /// Targets that came while a handshake was in flight: sent once it is over and a
-    /// SYNC has taken the bits low (`release`).
-    queued: bool,
-    /// The handshake is over: the queued targets go at the next feedback (after a SYNC).
-    release: bool,
+    /// The set-point handshake of every drive (profile position).
+    handshake: Handshake,
+    /// Targets accepted while a handshake was in flight: raised once every drive is idle
+    /// (the latest wins; one it replaces is reported as superseded).
+    pending: Option<Vec<f64>>,
     needs_commission: BTreeSet<NodeId>,
     /// Drives that rebooted since their last homing: their incremental encoder counts
     /// from wherever they stood at power-on, so no setpoint may move them before homing.
@@ -201,13 +197,11 @@ impl Core {
             bus: BusStatus { name: String::new(), up: true, down_reason: None, outages: 0, kernel_drops: 0 },
             counters: Counters::default(),
             drives,
-            seen_moving: vec![false; n],
             desired: None,
             trim: vec![0.0; n],
             sent: vec![0.0; n],
-            handshake: None,
-            queued: false,
-            release: false,
+            handshake: Handshake::new(n),
+            pending: None,
             needs_commission: BTreeSet::new(),
             unreferenced: BTreeSet::new(),
             verify_reference: vec![None; n],
@@ -337,14 +331,20 @@ impl Core {
         self.frames(controlword, &values, only)
     }
 
-    /// One RPDO per drive in `only` with this controlword and second value.
+    /// One RPDO per drive in `only` with this controlword and second value. The one
+    /// choke point for RPDOs: a controlword that powers a drive never goes to a drive
+    /// morphd quick-stopped, nor to any while an E-stop stands (`power_allowed`).
     fn frames(&self, controlword: u16, values: &[i64], only: Option<&[NodeId]>) -> Vec<Frame> {
+        let powers = crate::cia402::Command::powers(controlword);
+        let allowed = self.power_allowed();
         self.rpdos
             .iter()
             .zip(values)
             .zip(&self.config.drives)
-            .filter(|(_, d)| only.is_none_or(|o| o.contains(&d.node_id)))
-            .map(|((p, &v), _)| {
+            .enumerate()
+            .filter(|(_, (_, d))| only.is_none_or(|o| o.contains(&d.node_id)))
+            .filter(|(i, _)| !powers || (allowed && !self.handshake.excluded(*i)))
+            .map(|(_, ((p, &v), _))| {
                 p.frame(&[Value::Unsigned(controlword.into()), Value::Signed(v)])
                     .expect("the setpoint mapping was checked at start")
             })
@@ -386,32 +386,58 @@ impl Core {
         self.actions.push_back(Action::Send(frames));
     }
 
+    /// How long a drive's feedback may be missing before it is a fault. `host_cascade`:
+    /// `control.host_feedback_timeout_ms` (the host closes the loop and holds the drive
+    /// at once). `drive_position`: the drives close their own loops, so the budget is
+    /// theirs: the master heartbeat consumer time they were given (0x1016: period x loss
+    /// factor), after which they stop by themselves; without a master heartbeat, the
+    /// drives' own heartbeat loss time.
+    pub fn feedback_budget(&self) -> Duration {
+        let n = &self.config.network;
+        if self.host() {
+            self.config.control.host_feedback_timeout
+        } else {
+            n.master_heartbeat.unwrap_or(n.heartbeat_period) * n.heartbeat_loss_factor
+        }
+    }
+
     /// The feedback watch, once per SYNC period (both strategies): a drive whose feedback
-    /// TPDOs stop is held (the host's loop) and, after `max_missed_feedback` in a row, a
-    /// fault with the configured reaction.
+    /// is late is held at once (the host's loop) or shown stale (its values carry their
+    /// age), and a fault with the configured reaction once it is late by the budget.
     fn watch_feedback(&mut self, now: Instant) {
-        let found = self.watch.check(now);
+        let budget = self.feedback_budget();
+        let found = self.watch.check(now, budget);
         if found.is_empty() || !self.supervising() {
             return;
         }
         let hold = self.host_loop_active();
-        let max = self.config.control.max_missed_feedback;
-        for Missed::Hold { index, count } in found {
-            let node = self.drives[index].node;
-            if count >= max {
-                let text = format!(
-                    "feedback lost: {count} feedback TPDOs missed in a row (control.max_missed_feedback = {max})"
-                );
-                self.fault(node, text);
-                continue;
-            }
-            if hold {
-                // Hold: velocity 0 until the feedback comes back.
-                let frames = self.frames(cw::ENABLE_OPERATION_CMD, &vec![0; self.drives.len()], Some(&[node]));
-                self.actions.push_back(Action::Send(frames));
-                self.log(format!("node {node}: feedback TPDO missed ({count} in a row): holding"));
-            } else {
-                self.log(format!("node {node}: feedback TPDO missed ({count} in a row)"));
+        for lateness in found {
+            match lateness {
+                Lateness::Overdue { index, behind } => {
+                    let node = self.drives[index].node;
+                    let key = if self.host() {
+                        "control.host_feedback_timeout_ms"
+                    } else {
+                        "the drives' master heartbeat consumer time"
+                    };
+                    let text = format!(
+                        "feedback lost: no feedback TPDO for {} ms (budget {} ms, {key})",
+                        behind.as_millis(),
+                        budget.as_millis()
+                    );
+                    self.fault(node, text);
+                }
+                Lateness::Late { index, behind } if hold => {
+                    // Hold: velocity 0 until the feedback comes back.
+                    let node = self.drives[index].node;
+                    let frames = self.frames(cw::ENABLE_OPERATION_CMD, &vec![0; self.drives.len()], Some(&[node]));
+                    self.actions.push_back(Action::Send(frames));
+                    self.log(format!("node {node}: feedback TPDO late ({} ms): holding", behind.as_millis()));
+                }
+                Lateness::Late { index, behind } => {
+                    let node = self.drives[index].node;
+                    self.log(format!("node {node}: feedback TPDO late ({} ms): values stale", behind.as_millis()));
+                }
             }
         }
     }
@@ -419,10 +445,7 @@ impl Core {
     fn quick_stop(&mut self, nodes: &[NodeId], why: &str) {
         if !self.bus.up {
             // Nothing can be sent: the stop goes out when the bus is back (`link_event`).
-            self.handshake = None;
-            self.queued = false;
-            self.release = false;
-            self.desired = None;
+            self.forget_set_points(nodes);
             for &node in nodes {
                 if let Some(i) = self.index_of(node) {
                     self.stopping[i] = None;
@@ -440,10 +463,7 @@ impl Core {
             self.rpdo_frames(cw::QUICK_STOP_CMD | cw::SWITCH_ON | cw::ENABLE_OPERATION, &self.sent, Some(nodes));
         frames.push(sync_frame());
         self.actions.push_back(Action::Send(frames));
-        self.handshake = None;
-        self.queued = false;
-        self.release = false;
-        self.desired = None;
+        self.forget_set_points(nodes);
         let list: Vec<String> = nodes.iter().map(ToString::to_string).collect();
         self.log(format!("quick stop on node(s) {}: {why}", list.join(",")));
         // A drive outside NMT operational ignores its RPDOs: the controlword goes by SDO
@@ -601,15 +621,7 @@ impl Core {
         };
         self.actions.push_back(Action::RecordFeedback { t_s: self.t_s(now), feedback: f });
         let Some(i) = self.index_of(f.node) else { return };
-        if std::mem::take(&mut self.release) && std::mem::take(&mut self.queued) {
-            // A SYNC has passed since the last bit 4 went low: the queued set-point is an edge.
-            let targets = self.sent.clone();
-            self.new_set_point(&targets, now);
-        }
-        self.handshake_step(i, f.statusword);
-        if f.statusword & sw::TARGET_REACHED == 0 {
-            self.seen_moving[i] = true;
-        }
+        self.handshake_step(i, f.statusword, now);
         let d = &mut self.drives[i];
         let was = d.statusword.is_some_and(|w| w & sw::FAULT != 0);
         d.statusword = Some(f.statusword);
@@ -636,103 +648,6 @@ impl Core {
             );
         }
         self.host_step(i);
-    }
-
-    /// One RPDO per drive with the targets and a new set-point, then one SYNC: every
-    /// actuator starts at the same instant.
-    fn send_targets(&mut self, targets: Vec<f64>, now: Instant) {
-        if self.host() {
-            // The host's loop takes the new targets at the next feedback of each drive.
-            self.watch.restart(now);
-        } else if self.handshake.is_some() || self.release {
-            // Bit 4 is still high on some drive: this set-point waits for the edge.
-            self.queued = true;
-        } else {
-            self.new_set_point(&targets, now);
-        }
-        self.seen_moving = vec![false; targets.len()];
-        let desired = self.desired.clone().unwrap_or_else(|| targets.clone());
-        self.actions.push_back(Action::RecordSetpoint {
-            t_s: self.t_s(now),
-            mode: self.mode,
-            desired: desired.clone(),
-            targets: targets.clone(),
-        });
-        for (i, d) in self.drives.iter_mut().enumerate() {
-            d.setpoint_mm = Some(desired[i]);
-            d.target_mm = Some(targets[i]);
-            d.target_reached = false;
-        }
-        self.sent = targets;
-    }
-
-    /// The targets with bit 4 high, taken by every drive at the next SYNC of the SYNC
-    /// producer (no extra SYNC: the period stays regular).
-    fn new_set_point(&mut self, targets: &[f64], now: Instant) {
-        let frames =
-            self.rpdo_frames(cw::ENABLE_OPERATION_CMD | cw::NEW_SET_POINT | cw::CHANGE_IMMEDIATELY, targets, None);
-        self.actions.push_back(Action::Send(frames));
-        self.handshake = Some(Handshake::new(self.drives.len(), now));
-    }
-
-    /// The acknowledge timeout: the feedback watch's tolerance plus one SYNC period (the
-    /// drive shows bit 12 in the TPDO of the SYNC that took the set-point, or the next).
-    fn ack_timeout(&self) -> Duration {
-        self.config.network.sync_period * (self.config.control.max_missed_feedback + 1)
-    }
-
-    /// Set-point acknowledge (bit 12) from drive `i`: its bit 4 goes low.
-    fn handshake_step(&mut self, i: usize, statusword: u16) {
-        if statusword & sw::BIT12 == 0 {
-            return;
-        }
-        let Some(h) = self.handshake.as_mut() else { return };
-        if !h.ack(i) {
-            return;
-        }
-        let done = h.done();
-        let node = self.drives[i].node;
-        let frames = self.rpdo_frames(cw::ENABLE_OPERATION_CMD | cw::CHANGE_IMMEDIATELY, &self.sent, Some(&[node]));
-        self.actions.push_back(Action::Send(frames));
-        if done {
-            self.handshake = None;
-            self.release = self.queued;
-        }
-    }
-
-    /// A drive that has not acknowledged its set-point in time is a fault.
-    fn handshake_overdue(&mut self, now: Instant) {
-        let timeout = self.ack_timeout();
-        let Some(late) = self.handshake.as_ref().map(|h| h.overdue(now, timeout)) else { return };
-        for i in late {
-            let node = self.drives[i].node;
-            self.fault(
-                node,
-                format!("set-point not acknowledged (statusword bit 12) within {} ms", timeout.as_millis()),
-            );
-        }
-    }
-
-    fn apply_setpoints(&mut self, dy: Vec<f64>, now: Instant) -> Result<(), Refusal> {
-        if !self.unreferenced.is_empty() {
-            let nodes: Vec<String> = self.unreferenced.iter().map(ToString::to_string).collect();
-            return Err(Refusal::NotReferenced { nodes: nodes.join(",") });
-        }
-        setpoints::check(&self.config, &dy)?;
-        if let Err(wait) = self.budget.take(now) {
-            return Err(Refusal::TooFast {
-                interval_ms: self.budget.interval.as_secs_f64() * 1e3,
-                wait_ms: wait.as_secs_f64() * 1e3,
-            });
-        }
-        self.desired = Some(dy.clone());
-        self.trim = vec![0.0; dy.len()];
-        for d in self.drives.iter_mut() {
-            d.trim_mm = 0.0;
-            d.trim_at_limit = false;
-        }
-        self.send_targets(dy, now);
-        Ok(())
     }
 
     /// A request, at `now`. E-stop is taken in every mode and stops a running job.
@@ -834,6 +749,8 @@ impl Core {
                 self.sent = vec![0.0; self.config.drives.len()];
                 self.desired = None;
                 self.unreferenced.clear();
+                // The homing's own controlwords (bit 4 is its start) went by SDO.
+                self.handshake.reset();
                 // What is shown must be what stands: no operator setpoint, each drive
                 // holding its (new) zero.
                 for d in self.drives.iter_mut() {
@@ -860,6 +777,7 @@ impl Core {
                 Err(Refusal::Failed(format!("re-referencing failed: {e}")))
             }
             (Job::Rereference(done), Ok(())) => {
+                self.handshake.reset();
                 self.rereferenced(&done);
                 Ok(())
             }
@@ -877,6 +795,7 @@ impl Core {
                     self.log(format!("re-commissioned node(s) {} after their reboot", list.join(",")));
                 }
                 self.desired = None;
+                self.rejoin_set_points();
                 self.trim = vec![0.0; self.config.drives.len()];
                 self.mode = Mode::Manual;
                 self.flight_case = None;
@@ -907,7 +826,7 @@ impl Core {
         while self.next_tick <= now {
             self.next_tick += TICK;
         }
-        if self.handshake.is_some() || self.queued {
+        if !self.handshake.ready() || self.pending.is_some() {
             // The trim waits for the set-point in flight.
             return;
         }
@@ -923,8 +842,10 @@ impl Core {
         let max = self.config.supervision.lvdt_trim_max_mm;
         let mut targets = self.sent.clone();
         for i in 0..self.drives.len() {
-            let (Some(lvdt), true) = (self.drives[i].lvdt_mm, self.drives[i].target_reached && self.seen_moving[i])
-            else {
+            // "Target reached" counts once the drive has acknowledged the set-point last
+            // raised (it is about that set-point, however many TPDOs were missed since).
+            let about_this = self.handshake.acked(i) && !self.handshake.excluded(i);
+            let (Some(lvdt), true) = (self.drives[i].lvdt_mm, self.drives[i].target_reached && about_this) else {
                 continue;
             };
             let (t, at_limit) = trim::step(self.trim[i], desired[i], lvdt, per_s, TICK.as_secs_f64(), max);

@@ -7,6 +7,7 @@ use crate::canopen::emcy::Emcy;
 use crate::canopen::pdo::PdoConfig;
 use crate::config::FaultReaction;
 use crate::daemon::plan;
+use crate::daemon::setpoints;
 
 fn n(x: u8) -> NodeId {
     NodeId::new(x).unwrap()
@@ -21,9 +22,12 @@ struct Bench {
 
 fn bench_with(edit: impl FnOnce(&mut Config)) -> Bench {
     let mut config = crate::config::builtin();
-    // These tests send feedback only where it matters to them: the feedback watch is
-    // given room (the tests of the watch set it back).
-    config.control.max_missed_feedback = 100;
+    // These tests send feedback only where it matters to them: the feedback watch and
+    // the set-point acknowledge are given room (the tests of each set them back).
+    config.control.host_feedback_timeout = Duration::from_secs(1);
+    config.network.master_heartbeat = Some(Duration::from_millis(400));
+    config.network.heartbeat_loss_factor = 3;
+    config.control.setpoint_ack_timeout = Duration::from_secs(1);
     edit(&mut config);
     let config = Arc::new(config);
     let od = crate::od::epos2();
@@ -139,8 +143,7 @@ fn a_setpoint_goes_out_as_one_rpdo_per_drive_with_no_extra_sync_and_each_bit_dro
 
 #[test]
 fn a_drive_that_does_not_acknowledge_its_set_point_in_time_is_a_fault() {
-    // Timeout: (max_missed_feedback + 1) SYNC periods = 4 x 10 ms.
-    let mut b = bench_with(|c| c.control.max_missed_feedback = 3);
+    let mut b = bench_with(|c| c.control.setpoint_ack_timeout = Duration::from_millis(40));
     b.request(Request::Setpoint(vec![0.5; 4])).unwrap();
     b.sent();
     for _ in 0..3 {
@@ -159,33 +162,200 @@ fn a_drive_that_does_not_acknowledge_its_set_point_in_time_is_a_fault() {
     b.core.handle_timeout(b.t);
     let s = b.core.status();
     let fault = s.drives[3].fault.as_deref().unwrap_or_default();
-    assert!(fault.contains("set-point not acknowledged (statusword bit 12) within 40 ms"), "{fault}");
+    assert!(
+        fault.contains("set-point not acknowledged (statusword bit 12) within 40 ms (control.setpoint_ack_timeout_ms)"),
+        "{fault}"
+    );
     assert!(s.drives[..3].iter().all(|d| d.fault.is_none()));
     assert_eq!(b.core.mode(), Mode::Estop, "the fault reaction (quick stop all)");
 }
 
-#[test]
-fn a_set_point_that_comes_during_a_handshake_waits_for_the_edge() {
-    let mut b = bench();
-    b.request(Request::Setpoint(vec![0.5; 4])).unwrap();
-    b.sent();
-    // One SYNC period later (the bus budget's interval), before any acknowledge.
-    b.t += b.config.network.sync_period;
-    b.request(Request::Setpoint(vec![0.7; 4])).unwrap();
-    assert!(b.sent().is_empty(), "bit 4 is still high: a second high would be no edge");
-    for i in 0..4 {
-        b.feedback(i, ACKED, 0.1, 0.1);
+/// Drives as they really take set-points, frame by frame: at each SYNC a drive first
+/// samples its TPDO, then applies the last RPDO1 it received since the previous SYNC
+/// (bit 4 rising: a new target, set-point acknowledge high; bit 4 low: acknowledge low).
+/// Frames the core sends in answer to a TPDO arrive after that SYNC.
+struct Drives402 {
+    b: Bench,
+    /// Per drive: its RPDO1s since the last SYNC.
+    inbox: Vec<Vec<Frame>>,
+    last_cw: Vec<u16>,
+    ack: Vec<bool>,
+    /// The targets each drive took, in counts.
+    taken: Vec<Vec<i32>>,
+    /// A drive that never lowers its acknowledge / never raises it.
+    keeps_ack: Vec<bool>,
+    never_acks: Vec<bool>,
+}
+
+impl Drives402 {
+    fn new(b: Bench) -> Drives402 {
+        let n = b.drives();
+        Drives402 {
+            b,
+            inbox: vec![Vec::new(); n],
+            last_cw: vec![0x000F; n],
+            ack: vec![false; n],
+            taken: vec![Vec::new(); n],
+            keeps_ack: vec![false; n],
+            never_acks: vec![false; n],
+        }
     }
-    let frames = b.sent();
-    assert_eq!(frames.len(), 4);
-    assert!(frames.iter().all(|f| controlword(f) == 0x002F), "bits low");
-    // The next feedback comes after a SYNC has applied the low bits: now the edge.
-    b.feedback(0, ENABLED, 0.2, 0.2);
-    let frames = b.sent();
-    assert_eq!(frames.len(), 4);
-    assert!(frames.iter().all(|f| controlword(f) == 0x003F));
-    let cpm = b.config.mechanism.counts_per_mm();
-    assert_eq!(i32::from_le_bytes(frames[0].data()[2..6].try_into().unwrap()), (0.7 * cpm).round() as i32);
+
+    /// Whatever the core sent since, into the drives' inboxes.
+    fn deliver(&mut self) {
+        for f in self.b.sent() {
+            if let Some(i) = (0..self.b.drives()).find(|&i| f.raw_id() == 0x201 + i as u16) {
+                self.inbox[i].push(f);
+            }
+        }
+    }
+
+    fn request(&mut self, r: Request) -> Result<Admitted, Refusal> {
+        let out = self.b.request(r);
+        self.deliver();
+        out
+    }
+
+    /// One SYNC period: SYNC (sample, then apply), the TPDOs to the core, the timers.
+    fn sync(&mut self) {
+        self.sync_losing(&[]);
+    }
+
+    /// One SYNC period whose TPDOs from the drives in `lost` never reach the core.
+    fn sync_losing(&mut self, lost: &[usize]) {
+        self.b.t += self.b.config.network.sync_period;
+        let mut words = Vec::new();
+        for i in 0..self.b.drives() {
+            words.push(ENABLED | if self.ack[i] { sw::BIT12 } else { 0 });
+            assert!(self.inbox[i].len() <= 1, "drive {i} got {} RPDO1s between two SYNCs", self.inbox[i].len());
+            if let Some(f) = self.inbox[i].pop() {
+                let word = controlword(&f);
+                let target = i32::from_le_bytes(f.data()[2..6].try_into().unwrap());
+                let rising = word & cw::NEW_SET_POINT != 0 && self.last_cw[i] & cw::NEW_SET_POINT == 0;
+                if rising && !self.never_acks[i] {
+                    self.taken[i].push(target);
+                    self.ack[i] = true;
+                }
+                if word & cw::NEW_SET_POINT == 0 && !self.keeps_ack[i] {
+                    self.ack[i] = false;
+                }
+                self.last_cw[i] = word;
+            }
+        }
+        for (i, w) in words.into_iter().enumerate() {
+            if !lost.contains(&i) {
+                self.b.feedback(i, w, 0.0, 0.0);
+            }
+        }
+        self.b.core.handle_timeout(self.b.t);
+        self.deliver();
+    }
+
+    fn counts(&self, mm: f64) -> i32 {
+        (mm * self.b.config.mechanism.counts_per_mm()).round() as i32
+    }
+}
+
+#[test]
+fn two_set_points_a_sync_and_a_half_apart_are_both_taken_by_every_drive() {
+    let mut d = Drives402::new(bench());
+    d.sync();
+    d.request(Request::Setpoint(vec![0.5; 4])).unwrap();
+    // 15 ms later (more than the bus budget's 10 ms interval): the second one.
+    d.sync();
+    d.b.t += Duration::from_millis(5);
+    assert_eq!(d.request(Request::Setpoint(vec![0.7; 4])), Ok(Admitted::Done));
+    for _ in 0..8 {
+        d.sync();
+    }
+    let (a, b) = (d.counts(0.5), d.counts(0.7));
+    for i in 0..4 {
+        assert_eq!(d.taken[i], vec![a, b], "drive {i} took both set-points, in order");
+    }
+    assert!(d.b.core.handshake.ready(), "the handshake is over");
+    assert_eq!(d.b.core.mode(), Mode::Manual, "no fault");
+}
+
+#[test]
+fn a_set_point_that_comes_during_a_handshake_waits_for_bit_12_low_and_the_latest_wins() {
+    let mut d = Drives402::new(bench());
+    d.sync();
+    d.request(Request::Setpoint(vec![0.5; 4])).unwrap();
+    // Taken at the next SYNC; its TPDO was sampled before it: acknowledge still low.
+    d.sync();
+    assert!(d.inbox.iter().all(Vec::is_empty), "a TPDO sampled before the SYNC took bit 4 changes nothing");
+    d.b.t += Duration::from_millis(10);
+    d.request(Request::Setpoint(vec![0.6; 4])).unwrap();
+    d.b.t += Duration::from_millis(10);
+    d.request(Request::Setpoint(vec![0.7; 4])).unwrap();
+    assert!(d.inbox.iter().all(Vec::is_empty), "nothing goes while bit 4 is high");
+    // The acknowledge: bit 4 goes low; then bit 12 low; only then the edge.
+    d.sync();
+    assert!(d.inbox.iter().all(|f| f.len() == 1 && controlword(&f[0]) == 0x002F));
+    d.sync();
+    assert!(d.inbox.iter().all(Vec::is_empty), "bit 12 still reads high: bit 4 stays low");
+    d.sync();
+    assert!(d.inbox.iter().all(|f| f.len() == 1 && controlword(&f[0]) == 0x003F), "now the edge");
+    for _ in 0..4 {
+        d.sync();
+    }
+    let (a, c) = (d.counts(0.5), d.counts(0.7));
+    assert!(d.taken.iter().all(|t| *t == vec![a, c]), "{:?}", d.taken);
+    let s = d.b.core.status();
+    assert_eq!(s.counters.setpoints_superseded, 1, "0.6 mm was replaced before any drive took it");
+    assert!(s.log.iter().any(|l| l.contains("superseded by [0.7, 0.7, 0.7, 0.7] mm")), "{:?}", s.log);
+}
+
+#[test]
+fn a_drive_that_keeps_bit_12_high_or_never_raises_it_is_a_fault_and_nothing_else_goes_to_it() {
+    for keeps in [true, false] {
+        let mut d = Drives402::new(bench_with(|c| c.control.setpoint_ack_timeout = Duration::from_millis(100)));
+        if keeps {
+            d.keeps_ack[2] = true;
+        } else {
+            d.never_acks[2] = true;
+        }
+        d.sync();
+        d.request(Request::Setpoint(vec![0.5; 4])).unwrap();
+        d.sync();
+        d.sync();
+        d.b.t += Duration::from_millis(2);
+        d.request(Request::Setpoint(vec![0.7; 4])).unwrap();
+        for _ in 0..12 {
+            d.sync();
+        }
+        let s = d.b.core.status();
+        let fault = s.drives[2].fault.clone().unwrap_or_default();
+        let expected =
+            if keeps { "still high 100 ms after new set-point (bit 4) went low" } else { "not acknowledged" };
+        assert!(fault.contains(expected), "keeps {keeps}: {fault}");
+        assert_eq!(d.b.core.mode(), Mode::Estop);
+        // The waiting set-point was dropped by the stop, and said so; no drive took it.
+        assert!(s.log.iter().any(|l| l.contains("dropped by the quick stop")), "{:?}", s.log);
+        assert!(d.taken.iter().all(|t| !t.contains(&d.counts(0.7))));
+    }
+}
+
+#[test]
+fn a_set_point_while_standing_still_is_always_taken_even_after_missed_feedback() {
+    let mut d = Drives402::new(bench());
+    d.sync();
+    for k in 0..20 {
+        let mm = 0.1 * f64::from(k % 5);
+        d.request(Request::Setpoint(vec![mm; 4])).unwrap();
+        // TPDOs lost at every phase of the handshake (dropped frames), by turns.
+        for p in 0..5 {
+            if (k + p) % 3 == 0 {
+                d.sync_losing(&[k as usize % 4, (k as usize + 1) % 4]);
+            } else {
+                d.sync();
+            }
+        }
+        for _ in 0..3 {
+            d.sync();
+        }
+        assert!(d.taken.iter().all(|t| t.last() == Some(&d.counts(mm))), "set-point {k}: {:?}", d.taken);
+    }
 }
 
 #[test]
@@ -360,6 +530,39 @@ fn the_trim_moves_the_target_until_the_lvdt_reads_the_setpoint() {
     assert!(s.log.iter().any(|l| l.contains("LVDT trim at its limit 0.001 mm")));
 }
 
+/// A 2-count trim move can be over between two TPDOs, and a TPDO can be lost: the trim
+/// goes on from the set-point's acknowledge, not from a "moving" phase it may never see
+/// (it used to stay frozen for good after one missed feedback).
+#[test]
+fn the_trim_resumes_when_the_moving_phase_was_never_seen() {
+    let mut b = bench();
+    b.request(Request::Setpoint(vec![2.5; 4])).unwrap();
+    b.actions();
+    for i in 0..4 {
+        // The first TPDO after the SYNC that took it already shows it reached (and acknowledged).
+        b.feedback(i, ENABLED_REACHED | sw::BIT12, 2.5, 2.427);
+        b.feedback(i, ENABLED_REACHED, 2.5, 2.427);
+    }
+    b.actions();
+    for round in 0..3 {
+        b.advance(TICK);
+        let frames = b.sent();
+        assert_eq!(frames.len(), 4, "round {round}: a trimmed set-point for every drive");
+        // The acknowledge of the trim's own set-point is lost; the next TPDOs show it.
+        b.advance(b.config.network.sync_period * 3);
+        for i in 0..4 {
+            b.feedback(i, ENABLED_REACHED | sw::BIT12, 2.5, 2.427);
+            b.feedback(i, ENABLED_REACHED, 2.5, 2.427);
+        }
+        b.actions();
+    }
+    let s = b.core.status();
+    // The LVDT reads 2.427 mm to its mV resolution.
+    let lvdt = s.drives[0].lvdt_mm.unwrap();
+    let expected = 3.0 * (2.5 - lvdt) * TICK.as_secs_f64();
+    assert!(s.drives.iter().all(|d| (d.trim_mm - expected).abs() < 1e-9), "{} {expected}", s.drives[0].trim_mm);
+}
+
 #[test]
 fn no_trim_before_the_drive_has_moved_nor_in_estop() {
     let mut b = bench();
@@ -472,7 +675,7 @@ fn host_cascade_on_the_encoder() {
 fn host_cascade_holds_a_drive_whose_feedback_stops_then_quick_stops_after_the_limit() {
     let mut b = bench_with(|c| {
         c.control.strategy = crate::config::Strategy::HostCascade;
-        c.control.max_missed_feedback = 3;
+        c.control.host_feedback_timeout = Duration::from_millis(30);
     });
     b.request(Request::Setpoint(vec![1.0; 4])).unwrap();
     // Every drive reports each period, but drive 3 goes silent after the first.
@@ -490,16 +693,21 @@ fn host_cascade_holds_a_drive_whose_feedback_stops_then_quick_stops_after_the_li
                 assert_eq!(b.core.mode(), Mode::Manual);
             }
             3 => {
-                // The third miss (control.max_missed_feedback = 3): a fault, quick stop all.
+                // 30 ms without feedback (control.host_feedback_timeout_ms): a fault, quick stop all.
                 assert_eq!(b.core.mode(), Mode::Estop);
                 assert!(holds.iter().any(|f| controlword(f) == 0x000B), "quick stop");
                 let fault = b.core.status().drives[2].fault.clone().unwrap();
-                assert!(fault.contains("feedback lost: 3 feedback TPDOs missed in a row"), "{fault}");
+                assert!(
+                    fault.contains(
+                        "feedback lost: no feedback TPDO for 30 ms (budget 30 ms, control.host_feedback_timeout_ms)"
+                    ),
+                    "{fault}"
+                );
             }
             _ => assert!(holds.is_empty(), "after the E-stop nothing more is sent"),
         }
     }
-    assert!(b.core.status().log.iter().any(|l| l.contains("node 3: feedback TPDO missed (2 in a row): holding")));
+    assert!(b.core.status().log.iter().any(|l| l.contains("node 3: feedback TPDO late (20 ms): holding")));
 }
 
 #[test]
@@ -531,15 +739,28 @@ fn a_boot_up_of_a_node_that_is_not_a_drive_is_logged_not_queued_for_commissionin
 }
 
 #[test]
-fn drive_position_a_drive_whose_feedback_stops_is_a_fault_after_the_limit() {
-    let mut b = bench_with(|c| c.control.max_missed_feedback = 3);
-    for k in 0..5 {
+fn drive_position_late_feedback_is_stale_first_and_a_fault_only_after_the_drives_own_budget() {
+    // The drives watch the master's heartbeat for 100 ms x 3: that is their budget, and ours.
+    let mut b = bench_with(|c| c.network.master_heartbeat = Some(Duration::from_millis(100)));
+    assert_eq!(b.core.feedback_budget(), Duration::from_millis(300));
+    b.sync_period(0, 1, ENABLED_REACHED, 0.0);
+    // A 200 ms host stall: the check comes late, sees drive 2 (and every other) late, and
+    // does not fault: the drives close their own loops.
+    b.t += Duration::from_millis(200);
+    b.core.handle_timeout(b.t);
+    assert_eq!(b.core.mode(), Mode::Manual);
+    let s = b.core.status();
+    assert!(s.drives.iter().all(|d| d.fault.is_none()));
+    assert!((s.drives[1].feedback_age_s.unwrap() - 0.2).abs() < 1e-9, "the age of the values is shown");
+    assert!(s.log.iter().any(|l| l.contains("node 2: feedback TPDO late (200 ms): values stale")), "{:?}", s.log);
+    // The others come back; drive 2 stays silent past the budget: a fault.
+    for k in 1..11 {
         b.sync_period(k, 1, ENABLED_REACHED, 0.0);
     }
     assert_eq!(b.core.mode(), Mode::Estop);
     let fault = b.core.status().drives[1].fault.clone().unwrap();
-    assert!(fault.contains("feedback lost: 3 feedback TPDOs missed in a row"), "{fault}");
-    assert!(b.core.status().log.iter().any(|l| l.contains("node 2: feedback TPDO missed (2 in a row)")));
+    assert!(fault.contains("feedback lost: no feedback TPDO for 300 ms (budget 300 ms"), "{fault}");
+    assert!(b.core.status().drives.iter().enumerate().all(|(i, d)| i == 1 || d.fault.is_none()));
 }
 
 #[test]
