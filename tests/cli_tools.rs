@@ -586,3 +586,44 @@ fn demo_refuses_an_unknown_flight_case_before_it_starts() {
     assert!(!out(&o).contains("commissioned"), "{}", out(&o));
     assert!(t0.elapsed() < std::time::Duration::from_secs(2));
 }
+
+/// SIGHUP (an ssh session dropped under a foreground `run`) stops the wing as SIGTERM
+/// does: quick stop, disable, the recording flushed and closed, exit 0. It used to end
+/// the daemon with exit 129, no stop frames and the recording not flushed. Waits for the
+/// daemon's own "operator page" line, not for a fixed time.
+#[test]
+fn sighup_stops_the_wing_and_closes_the_recording_like_sigterm() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_morphd"))
+        .args(["run", "--bus", "mem", "--listen", "127.0.0.1:0", "--record", rec.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut seen = String::new();
+    while !seen.contains("operator page on") {
+        let mut line = String::new();
+        assert!(stdout.read_line(&mut line).unwrap() > 0, "the daemon ended before serving: {seen}");
+        seen += &line;
+    }
+    assert!(std::process::Command::new("kill").args(["-HUP", &child.id().to_string()]).status().unwrap().success());
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stdout, &mut rest).unwrap();
+    let status = child.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "{status:?}: {stderr}");
+    assert!(stderr.contains("SIGHUP: stopping"), "{stderr}");
+    assert!(stderr.contains("shutdown: quick stop and disable sent"), "{stderr}");
+    assert!(rest.contains("recording closed"), "{rest}");
+    // The last RPDO1 of every drive in bus.log is the disable (controlword 0x0000).
+    let log = std::fs::read_to_string(rec.join("bus.log")).unwrap();
+    for node in 1..=4 {
+        let id = format!("{:03X}#", 0x200 + node);
+        let last = log.lines().rev().find(|l| l.contains(&id)).unwrap_or_else(|| panic!("no RPDO1 of node {node}"));
+        assert!(last.contains(&format!("{id}0000")), "node {node}: {last}");
+    }
+}

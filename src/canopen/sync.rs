@@ -41,16 +41,21 @@ impl SyncProducer {
         self.next.is_some()
     }
 
+    /// One SYNC for this deadline. Deadlines already past (a stalled host) are counted,
+    /// never sent in a burst; and a SYNC sent more than half a period late starts a new
+    /// grid from itself, so the next one is a whole period later (the drives' sampling
+    /// never sees two SYNCs a few microseconds apart). Timer jitter below half a period
+    /// keeps the grid, so the mean period stays exact.
     pub fn handle_timeout(&mut self, now: Instant) {
         let Some(next) = self.next else { return };
         if now < next {
             return;
         }
-        // One SYNC for this deadline; deadlines already past are counted, not bunched.
-        let late = ((now - next).as_nanos() / self.period.as_nanos().max(1)) as u64;
+        let behind = now - next;
+        let late = (behind.as_nanos() / self.period.as_nanos().max(1)) as u64;
         self.missed += late;
         self.pending += 1;
-        self.next = Some(next + self.period * (late as u32 + 1));
+        self.next = Some(if behind > self.period / 2 { now + self.period } else { next + self.period });
     }
 
     pub fn poll_transmit(&mut self) -> Option<Frame> {
@@ -84,11 +89,17 @@ mod tests {
         assert_eq!(s.poll_timeout(), Some(t0 + ms(10)));
         s.handle_timeout(t0 + ms(5));
         assert_eq!(s.poll_transmit(), None);
-        s.handle_timeout(t0 + ms(35));
+        // 2 ms late: jitter, the grid holds.
+        s.handle_timeout(t0 + ms(12));
+        assert!(s.poll_transmit().is_some());
+        assert_eq!(s.poll_timeout(), Some(t0 + ms(20)));
+        // A stall: 19.9 ms late, two deadlines passed. One SYNC, the missed one counted,
+        // and the next a whole period later, not 0.1 ms.
+        s.handle_timeout(t0 + Duration::from_micros(39_900));
         assert!(s.poll_transmit().is_some());
         assert_eq!(s.poll_transmit(), None);
-        assert_eq!(s.missed, 2);
-        assert_eq!(s.poll_timeout(), Some(t0 + ms(40)));
+        assert_eq!(s.missed, 1);
+        assert_eq!(s.poll_timeout(), Some(t0 + Duration::from_micros(49_900)));
         s.stop();
         assert_eq!(s.poll_timeout(), None);
     }

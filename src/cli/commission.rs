@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::ConfigArg;
 use super::bus_arg::{MasterBusArg, load_od, runtime};
@@ -47,17 +46,12 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
     let config = args.config.load()?;
     let od = load_od(&config)?;
     runtime()?.block_on(async {
+        // SIGTERM/SIGINT/SIGHUP, caught before any work: the transfer under way ends,
+        // nothing more is written, the report says what was done, and the exit code is 4.
+        let signals = super::signals::Stop::install()?;
+        let stop = Arc::clone(&signals.flag);
         let opened = args.bus.open(&config, &od, "commission")?;
         let (h, _task) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
-        // SIGTERM/SIGINT: the transfer under way ends, nothing more is written, the
-        // report says what was done, and the exit code is 4.
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&stop);
-        tokio::spawn(async move {
-            super::run::interrupted().await;
-            tracing::warn!("signal: commissioning stops after the transfer under way");
-            flag.store(true, Ordering::SeqCst);
-        });
         let opts = Options {
             store: args.store,
             dcf_out: args.dcf_out.clone(),

@@ -10,7 +10,7 @@ use std::time::Duration;
 use super::ConfigArg;
 use super::bus_arg::{BusArg, daemon_runtime, load_od};
 use super::commission::sdo_config;
-use super::run::{ListenArgs, interrupted, serve, summary};
+use super::run::{ListenArgs, serve, summary};
 use crate::daemon::status::Mode;
 use crate::daemon::supervisor::{self, Request, StartOptions};
 
@@ -49,6 +49,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("--case {}: no such flight case in {} (it has {})", args.case, table.source, ids.join(", "));
     }
     daemon_runtime()?.block_on(async {
+        let signals = super::signals::Stop::install()?;
         let listener = args.api.bind(&token).await?;
         let bus = BusArg { bus: Some(super::bus_arg::MEMORY_BUS.into()) };
         let opened = bus.open(&config, &od)?;
@@ -70,10 +71,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
                 Some(s) => {
                     tokio::select! {
                         _ = tokio::time::sleep(Duration::from_secs_f64(s)) => {}
-                        _ = interrupted() => {}
+                        _ = signals.stopped() => {}
                     }
                 }
-                None => interrupted().await,
+                None => signals.stopped().await,
             }
             print!("{}", summary(&status.status()));
         };

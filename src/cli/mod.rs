@@ -13,6 +13,7 @@ pub mod od;
 pub mod report;
 pub mod run;
 pub mod sdo;
+pub mod signals;
 pub mod sim;
 pub mod simulate;
 

@@ -4,13 +4,13 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
 
 use super::ConfigArg;
 use super::bus_arg::{MasterBusArg, daemon_runtime, load_od};
 use super::commission::sdo_config;
+use super::signals::Stop;
 use crate::api::{self, ApiState};
 use crate::daemon::status::Status;
 use crate::daemon::supervisor::{self, StartOptions, SupervisorHandle};
@@ -80,14 +80,6 @@ pub struct RunArgs {
     /// /api/reset (for a service manager: a restart never restarts into motion).
     #[arg(long)]
     pub wait_for_reset: bool,
-}
-
-/// Resolves on SIGINT or SIGTERM.
-pub async fn interrupted() {
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = super::sim::terminate() => {}
-    }
 }
 
 /// Serves the API on `listener` until `stop` resolves, then shuts the supervisor down.
@@ -176,21 +168,17 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let token = api::token(&config).map_err(|e| anyhow::anyhow!(e))?;
     api::check_listen(&args.api.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
     daemon_runtime()?.block_on(async {
+        // SIGINT, SIGTERM, SIGHUP: caught from here on, whatever the runtime is doing.
+        let signals = Stop::install()?;
         let listener = args.api.bind(&token).await?;
         let opened = args.bus.open(&config, &od, "run")?;
         let (h, _driver) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
         // A signal during the start-up commissioning: the transfer under way ends,
         // nothing more is written, the report is printed, exit 4 (as `morphd commission`).
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&stop);
-        let watcher = tokio::spawn(async move {
-            interrupted().await;
-            flag.store(true, Ordering::SeqCst);
-        });
         let opts = StartOptions {
             commission: !args.no_commission,
             record: args.record.clone(),
-            stop: Some(Arc::clone(&stop)),
+            stop: Some(Arc::clone(&signals.flag)),
             wait_for_reset: args.wait_for_reset,
         };
         let sup = match supervisor::start(h, Arc::clone(&config), od, opts).await {
@@ -202,15 +190,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         };
         // From here on, `serve` answers the signals (quick stop, disable, exit 0); one
         // that came while the drives were being enabled is answered at once.
-        watcher.abort();
-        let early = stop.load(Ordering::SeqCst);
         print!("{}", summary(&sup.status()));
-        let stop_serving = async move {
-            if !early {
-                interrupted().await;
-            }
-        };
-        serve(sup, listener, &args.api, token, stop_serving).await?;
+        serve(sup, listener, &args.api, token, signals.stopped()).await?;
         Ok(ExitCode::SUCCESS)
     })
 }

@@ -498,7 +498,15 @@ pub async fn commission(
     }
     // No gain reaches a drive before a simulation of its own sampled loops has shown the
     // set sound (the gains are the same for every drive: one check).
-    let check = crate::sim::check::check(config, od).map_err(super::plan::PlanError::Gains)?;
+    // It takes a few hundred ms of CPU: off the runtime, so signals and the bus driver
+    // are served meanwhile.
+    let check = {
+        let (config, od) = (config.clone(), od.clone());
+        tokio::task::spawn_blocking(move || crate::sim::check::check(&config, &od))
+            .await
+            .expect("the gain check does not panic")
+            .map_err(super::plan::PlanError::Gains)?
+    };
     let mut unchecked = None;
     if !check.pass() {
         let failures = check.failures();

@@ -219,8 +219,24 @@ impl Recorder {
         for v in dy.iter().chain(target) {
             row += &format!(",{v:.4}");
         }
-        let r = self.setpoints.line(&row);
+        // Written through at once: a setpoint row is never lost to a crash (kill -9).
+        let r = self.setpoints.line(&row).and_then(|()| self.setpoints.flush());
         self.written(SETPOINT_FILE, r);
+    }
+
+    /// Writes out the batched feedback and bus.log lines. The supervisor calls it once
+    /// per SYNC period, so a crash loses at most one period of them.
+    pub fn flush_batched(&mut self) {
+        if self.failed.is_some() {
+            return;
+        }
+        let r = self.candump.flush();
+        self.written(CANDUMP_FILE, r);
+        if self.failed.is_some() {
+            return;
+        }
+        let r = self.feedback.flush();
+        self.written(FEEDBACK_FILE, r);
     }
 
     /// Drains what is still queued and writes every file out.
@@ -250,6 +266,31 @@ mod tests {
     use crate::bus::Direction;
     use crate::canopen::{CobId, Frame};
     use std::time::Duration;
+
+    /// A setpoint row is in the file as soon as it is recorded; feedback rows once the
+    /// supervisor's per-period flush has run (kill -9 loses at most that period).
+    #[test]
+    fn setpoints_are_written_through_and_feedback_within_a_flush() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut r = Recorder::create(dir.path(), "can0", 4).unwrap();
+        r.setpoint(1.5, "manual", &[0.5; 4], &[0.5; 4]);
+        let text = std::fs::read_to_string(dir.path().join(SETPOINT_FILE)).unwrap();
+        assert!(text.lines().nth(1).is_some_and(|l| l.starts_with("1.5000,manual,0.5000")), "{text}");
+        let f = Feedback {
+            node: crate::canopen::NodeId::new(1).unwrap(),
+            statusword: 0x0637,
+            position_counts: 2048,
+            position_mm: 0.5,
+            lvdt_mv: 500,
+            lvdt_mm: 0.5,
+        };
+        r.feedback(1.51, &f);
+        let rows = || std::fs::read_to_string(dir.path().join(FEEDBACK_FILE)).unwrap().lines().count();
+        assert_eq!(rows(), 1, "batched: only the header so far");
+        r.flush_batched();
+        assert_eq!(rows(), 2);
+        assert_eq!(r.counts.feedback_rows, 1);
+    }
 
     /// 29-bit and error frames go into bus.log in candump syntax, between the CANopen
     /// ones, counted; the socketcan crate's candump parser reads the file back whole.

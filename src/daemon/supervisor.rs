@@ -528,6 +528,9 @@ impl Shell {
                         self.core.handle_event(ev, now());
                     }
                     self.core.handle_timeout(now());
+                    if let Some(r) = self.recorder.as_mut() {
+                        r.flush_batched();
+                    }
                     self.drain().await;
                 }
             }

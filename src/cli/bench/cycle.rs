@@ -55,6 +55,8 @@ pub struct CycleFigures {
     pub sync_period_p50_us: f64,
     pub sync_period_p99_us: f64,
     pub sync_period_max_us: f64,
+    /// The shortest SYNC interval seen (a burst after a stall shows here).
+    pub sync_period_min_us: f64,
     /// The largest deviation from the nominal period among the 99 % closest.
     pub sync_deviation_p99_us: f64,
     pub cycle_latency_p99_us: Option<f64>,
@@ -117,6 +119,7 @@ pub fn figures(timeline: &[(Instant, Frame)], nodes: &[u8], period: Duration, rp
         sync_period_p50_us: percentile(&periods, 50.0),
         sync_period_p99_us: percentile(&periods, 99.0),
         sync_period_max_us: periods.last().copied().unwrap_or(f64::NAN),
+        sync_period_min_us: periods.first().copied().unwrap_or(f64::NAN),
         sync_deviation_p99_us: percentile(&deviations, 99.0),
         cycle_latency_p99_us: (rpdo_every_cycle && !latencies.is_empty()).then(|| percentile(&latencies, 99.0)),
         tpdo_lost: lost,
@@ -222,12 +225,13 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         let f = figures(&timeline, &ids, config.network.sync_period, host);
         let cpu_percent = cpu.as_secs_f64() / wall.as_secs_f64() * 100.0;
         println!(
-            "{} drive(s), SYNC every {} us, {}, {:.1} s watched: {} cycles; SYNC period p50 {:.0} us, p99 {:.0} us, max {:.0} us; TPDOs lost {}, RPDOs late {}; CPU {:.1} % of one core; RSS {:.1} MB; mode {}",
+            "{} drive(s), SYNC every {} us, {}, {:.1} s watched: {} cycles; SYNC period min {:.0} us, p50 {:.0} us, p99 {:.0} us, max {:.0} us; TPDOs lost {}, RPDOs late {}; CPU {:.1} % of one core; RSS {:.1} MB; mode {}",
             nodes.len(),
             args.sync_us,
             if host { "host_cascade" } else { "drive_position" },
             wall.as_secs_f64(),
             f.cycles,
+            f.sync_period_min_us,
             f.sync_period_p50_us,
             f.sync_period_p99_us,
             f.sync_period_max_us,
@@ -243,6 +247,8 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
                 "sync_period_p50_us": f.sync_period_p50_us,
                 "sync_period_p99_us": f.sync_period_p99_us,
                 "sync_period_max_us": f.sync_period_max_us,
+                "sync_period_min_us": f.sync_period_min_us,
+                "sent_sync_period_min_us": periods.first().copied(),
                 "sync_deviation_p99_us": f.sync_deviation_p99_us,
                 "sent_sync_period_p50_us": percentile(&periods, 50.0),
                 "sent_sync_period_p99_us": percentile(&periods, 99.0),
