@@ -381,6 +381,11 @@ impl Shell {
                         let _ = reply.send(Err(Refusal::Cancelled { what: "the procedure" }));
                     }
                 }
+                Action::Nmt(command, node) => {
+                    if let Err(e) = self.h.nmt(command, Some(node)).await {
+                        self.core.log(format!("NMT {command:?} to node {node} could not be sent: {e}"));
+                    }
+                }
                 Action::QuickStopBySdo(nodes) => {
                     for node in nodes {
                         let (h, tx) = (self.h.clone(), self.stop_tx.clone());

@@ -82,6 +82,7 @@ impl Handshake {
     /// Forget what was in flight (a quick stop, an enable, a homing ended).
     pub fn reset(&mut self) {
         self.phases.iter_mut().for_each(|p| *p = Phase::Idle);
+        self.acked.iter_mut().for_each(|a| *a = false);
     }
 
     pub fn phase(&self, index: usize) -> Phase {

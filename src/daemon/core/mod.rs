@@ -6,6 +6,7 @@
 //! `daemon::supervisor` executes its actions.
 
 pub mod budget;
+mod foreign;
 pub mod handshake;
 pub mod host_loop;
 mod link;
@@ -84,6 +85,9 @@ pub enum Action {
     Start(Job),
     /// Stop the running job at once (E-stop); it will not report back.
     Cancel,
+    /// An NMT command to one node (a stopped node is brought to pre-operational so that
+    /// it serves the SDO quick stop that follows).
+    Nmt(crate::canopen::nmt::NmtCommand, NodeId),
     /// Write the quick stop controlword by SDO (for a drive that may ignore its RPDOs:
     /// outside NMT operational, or not seen stopping), then read its statusword; the
     /// result comes back through `handle_sdo_stop`.
@@ -474,6 +478,10 @@ impl Core {
             let Some(i) = self.index_of(node) else { continue };
             let stopped = self.drives[i].state.is_some_and(|s| !s.power_on());
             let operational = self.drives[i].nmt == Some(NmtState::Operational);
+            if self.drives[i].nmt == Some(NmtState::Stopped) {
+                // A stopped node serves no SDO (and ignores RPDOs): pre-operational first.
+                self.actions.push_back(Action::Nmt(crate::canopen::nmt::NmtCommand::PreOperational, node));
+            }
             if !operational {
                 by_sdo.push(node);
             }
@@ -647,6 +655,7 @@ impl Core {
                 format!("left operation enabled without a fault (now {state}, statusword 0x{:04X})", f.statusword),
             );
         }
+        self.check_foreign(i);
         self.host_step(i);
     }
 
@@ -796,6 +805,11 @@ impl Core {
                 }
                 self.desired = None;
                 self.rejoin_set_points();
+                // The reset enabled every drive: no stop is pending any more.
+                for i in 0..self.drives.len() {
+                    self.stopping[i] = None;
+                    self.drives[i].stop_unconfirmed = false;
+                }
                 self.trim = vec![0.0; self.config.drives.len()];
                 self.mode = Mode::Manual;
                 self.flight_case = None;

@@ -548,11 +548,13 @@ fn the_trim_resumes_when_the_moving_phase_was_never_seen() {
         b.advance(TICK);
         let frames = b.sent();
         assert_eq!(frames.len(), 4, "round {round}: a trimmed set-point for every drive");
-        // The acknowledge of the trim's own set-point is lost; the next TPDOs show it.
+        // The acknowledge of the trim's own set-point is lost; the next TPDOs show it,
+        // the actuator at its trimmed target, the skin still short.
         b.advance(b.config.network.sync_period * 3);
         for i in 0..4 {
-            b.feedback(i, ENABLED_REACHED | sw::BIT12, 2.5, 2.427);
-            b.feedback(i, ENABLED_REACHED, 2.5, 2.427);
+            let at = b.core.status().drives[i].target_mm.unwrap();
+            b.feedback(i, ENABLED_REACHED | sw::BIT12, at, 2.427);
+            b.feedback(i, ENABLED_REACHED, at, 2.427);
         }
         b.actions();
     }
@@ -943,4 +945,89 @@ fn after_homing_the_status_shows_what_stands_no_stale_setpoint() {
     let s = b.core.status();
     assert!(s.drives.iter().all(|d| d.setpoint_mm.is_none() && d.target_mm == Some(0.0) && d.trim_mm == 0.0));
     assert!(s.log.iter().any(|l| l.contains("homing done")));
+}
+
+/// Another master enables a drive during an E-stop: once its own stop was confirmed, a
+/// drive seen powered again is a fault with that cause and gets a quick stop again.
+#[test]
+fn a_drive_enabled_by_someone_else_during_an_estop_is_stopped_again_and_reported() {
+    let mut b = bench();
+    for i in 0..4 {
+        b.feedback(i, ENABLED, 0.5, 0.5);
+    }
+    b.request(Request::Estop).unwrap();
+    b.actions();
+    // The TPDO sampled before the quick stop applied still shows it enabled: expected.
+    b.feedback(2, ENABLED, 0.5, 0.5);
+    assert!(b.sent().is_empty(), "our own stop is still under way");
+    for i in 0..4 {
+        b.feedback(i, 0x0240, 0.5, 0.5); // switch on disabled: stopped
+    }
+    b.actions();
+    // Now node 3 shows operation enabled: nobody here asked.
+    b.feedback(2, ENABLED, 0.6, 0.6);
+    let frames = b.sent();
+    assert!(frames.iter().any(|f| f.raw_id() == 0x203 && controlword(f) == 0x000B), "a quick stop again: {frames:?}");
+    // Its first fault: the configured reaction (quick stop all) stops every drive again.
+    assert!(frames.iter().all(|f| f.raw_id() == 0x080 || controlword(f) == 0x000B), "only stops: {frames:?}");
+    let s = b.core.status();
+    assert!(
+        s.log.iter().any(|l| l.contains("node 3: operation enabled during a stop without morphd's command")),
+        "{:?}",
+        s.log
+    );
+    // No RPDO that powers a drive leaves the core while the E-stop stands.
+    b.feedback(2, ENABLED, 0.7, 0.7);
+    assert!(b.sent().iter().all(|f| !crate::cia402::Command::powers(controlword(f))));
+}
+
+/// A foreign set-point (an SDO or a spoofed RPDO) moves a drive: standing at "target
+/// reached" away from morphd's target is a fault; so are neighbours measured further
+/// apart than the skin allows, although no setpoint asked for it.
+#[test]
+fn a_drive_standing_away_from_its_target_or_stretching_the_skin_is_a_fault() {
+    let mut d = Drives402::new(bench());
+    d.sync();
+    d.request(Request::Setpoint(vec![0.5; 4])).unwrap();
+    for _ in 0..4 {
+        d.sync();
+    }
+    assert_eq!(d.b.core.mode(), Mode::Manual);
+    // Node 2 now reports standing at 2.0 mm (someone else's set-point).
+    d.b.feedback(1, ENABLED_REACHED, 2.0, 2.0);
+    let s = d.b.core.status();
+    let fault = s.drives[1].fault.clone().unwrap_or_default();
+    assert!(fault.contains("stands at 2.0000 mm, not at its target 0.5000 mm"), "{fault}");
+    assert_eq!(d.b.core.mode(), Mode::Estop, "the configured reaction");
+
+    let mut b = bench();
+    b.feedback(0, ENABLED, 0.0, 0.0);
+    b.feedback(1, ENABLED, 4.2, 4.2);
+    let s = b.core.status();
+    let fault = s.drives[1].fault.clone().unwrap_or_default();
+    assert!(fault.contains("act1 and act2 stand 4.200 mm apart, more than the 4 mm the skin allows"), "{fault}");
+}
+
+/// A drive another master put in NMT Stopped serves no SDO: the E-stop brings it to
+/// pre-operational first, then stops it by SDO; the reset clears what was unconfirmed.
+#[test]
+fn an_estop_reaches_a_drive_in_nmt_stopped_through_pre_operational() {
+    let mut b = bench_with(|c| c.supervision.fault_reaction = FaultReaction::None);
+    let state = |node, state| MasterEvent::Heartbeat(HeartbeatEvent::State { node: n(node), state });
+    for k in 1..=4 {
+        b.core.handle_event(state(k, NmtState::Operational), b.t);
+        b.feedback(usize::from(k) - 1, ENABLED, 0.0, 0.0);
+    }
+    b.core.handle_event(state(3, NmtState::Stopped), b.t);
+    b.actions();
+    b.request(Request::Estop).unwrap();
+    let actions = b.actions();
+    let nmt = actions.iter().position(|a| *a == Action::Nmt(crate::canopen::nmt::NmtCommand::PreOperational, n(3)));
+    let sdo = actions.iter().position(|a| *a == Action::QuickStopBySdo(vec![n(3)]));
+    assert!(matches!((nmt, sdo), (Some(a), Some(b)) if a < b), "pre-operational, then the SDO stop: {actions:?}");
+    assert!(b.core.status().drives[2].stop_unconfirmed);
+    b.request(Request::Reset).unwrap();
+    b.actions();
+    b.core.handle_job_done(Ok(()), b.t).unwrap();
+    assert!(b.core.status().drives.iter().all(|d| !d.stop_unconfirmed), "the reset enabled them: nothing unconfirmed");
 }
