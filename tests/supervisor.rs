@@ -432,6 +432,42 @@ async fn an_estop_during_any_procedure_leaves_every_drive_unpowered_until_a_rese
     assert!(sim_states(&r).await.iter().all(|&s| s == State::OperationEnabled));
 }
 
+/// An E-stop in the middle of a homing leaves the drives in homing mode (0x6060 = 6);
+/// the reset puts the strategy's mode back before enabling, so the next set-point moves
+/// the drives (in homing mode its bit 4 would home them again: no motion, the present
+/// position made zero). Found by the world simulation (`tests/world.rs`, seed 20).
+#[tokio::test(start_paused = true)]
+async fn a_reset_after_an_estop_during_homing_moves_on_the_next_set_point() {
+    let mut config = morphd::config::builtin();
+    config.supervision.lvdt_trim_per_s = 0.0;
+    let r = rig_with(config, None).await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    let nodes: Vec<NodeId> = morphd::config::builtin().drives.iter().map(|d| d.node_id).collect();
+    r.sup.request(Request::Setpoint(vec![0.3; 4])).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    for &node in &nodes {
+        r.sims.inject(node, Fault::DelaySdoReplies(Duration::from_millis(20)));
+    }
+    let sup = r.sup.clone();
+    let homing = tokio::spawn(async move { sup.request(Request::Mode(Mode::Homing)).await });
+    // The mode write (0x6060 := 6) is answered after 20 ms; the E-stop comes after it.
+    tokio::time::sleep(Duration::from_millis(30)).await;
+    r.sup.request(Request::Estop).await.unwrap();
+    let _ = homing.await.unwrap();
+    for &node in &nodes {
+        r.sims.inject(node, Fault::DelaySdoReplies(Duration::ZERO));
+    }
+    r.sup.request(Request::Reset).await.unwrap();
+    wait_for(&r.sup, 3.0, |s| all_enabled(s) && s.mode == Mode::Manual).await;
+    r.sup.request(Request::Setpoint(vec![0.6; 4])).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    for &node in &nodes {
+        let p = r.sims.snapshot(node).await.unwrap().position_mm;
+        assert!((p - 0.6).abs() < 0.01, "node {node} at {p:.4} mm after a set-point of 0.6 mm");
+    }
+    assert_eq!(r.sup.status().mode, Mode::Manual);
+}
+
 /// Two manual set-points 15 ms apart (more than one SYNC period, so the bus budget admits
 /// both) are both taken by every drive: the second is sent at the handshake's next edge.
 /// It used to be lost in 9 of 10 trials (a stale set-point acknowledge taken for its own).

@@ -95,6 +95,18 @@ pub async fn enable_drive(h: &BusHandle, node: NodeId, timeout: std::time::Durat
     run_enabler(h, node, Enabler::enable(now(), timeout)).await
 }
 
+/// What a procedure cut short by an E-stop may have left on a drive, put back before it
+/// is enabled again: its mode of operation (a homing stopped mid-way leaves 0x6060 at
+/// homing, where the next set-point's bit 4 would home the drive again, its present
+/// position becoming zero, and bit 12 would read "homing attained", not a set-point
+/// acknowledge) and the home position 0x2081 (a re-reference stopped mid-way leaves its
+/// counts there for the next homing).
+pub async fn restore_operation(h: &BusHandle, node: NodeId, mode: i8) -> Result<(), ProcedureError> {
+    let sdo = |error| ProcedureError::Sdo { node, error };
+    h.write(node, HOME_POSITION, &Value::Signed(0), DataType::Integer32).await.map_err(sdo)?;
+    h.write(node, MODE, &Value::Signed(mode.into()), DataType::Integer8).await.map_err(sdo)
+}
+
 /// Homing with method 35 on one drive; whatever happens, the mode goes back to
 /// `restore_mode`.
 pub async fn home_drive(

@@ -124,14 +124,17 @@ fn now() -> std::time::Instant {
     Instant::now().into_std()
 }
 
-/// NMT start and CiA 402 enable for these nodes, concurrently.
+/// NMT start, the mode of operation put back, and CiA 402 enable for these nodes,
+/// concurrently.
 async fn bring_up(h: &BusHandle, config: &Config, nodes: &[NodeId]) -> Result<(), String> {
     let timeout = config.supervision.enable_timeout;
+    let mode = plan::mode_of(config.control.strategy);
     let h = h.clone();
     procedures::on_all(nodes, move |n| {
         let h = h.clone();
         async move {
             h.nmt(NmtCommand::Start, Some(n)).await.map_err(|error| ProcedureError::Sdo { node: n, error })?;
+            procedures::restore_operation(&h, n, mode).await?;
             procedures::enable_drive(&h, n, timeout).await
         }
     })

@@ -95,6 +95,8 @@ pub struct Drive {
     pub raised: Vec<Raised>,
     /// Injected faults persist until a fault reset.
     cleared_on_reset: bool,
+    /// Profile position set-points taken (bit 4 edges accepted), since power-on.
+    pub set_points_taken: u64,
 }
 
 impl Drive {
@@ -118,6 +120,7 @@ impl Drive {
             fault: None,
             raised: Vec::new(),
             cleared_on_reset: true,
+            set_points_taken: 0,
         }
     }
 
@@ -130,6 +133,11 @@ impl Drive {
 
     fn rad_per_count(&self) -> f64 {
         TAU / self.counts_per_rev
+    }
+
+    /// The profile position target, in counts of the position actual value.
+    pub fn target_counts(&self) -> f64 {
+        self.target
     }
 
     /// Position actual in counts (the encoder's whole count).
@@ -204,6 +212,7 @@ impl Drive {
                 self.target = t;
                 self.moving = true;
                 self.set_point_ack = true;
+                self.set_points_taken += 1;
                 self.in_window_ms = 0;
             }
             MODE_HOMING => {

@@ -45,6 +45,9 @@ pub struct Snapshot {
     pub lvdt_mv: i16,
     pub current_a: f64,
     pub fault: Option<u16>,
+    /// The profile position target (mm) and the set-points taken since power-on.
+    pub target_mm: f64,
+    pub set_points_taken: u64,
 }
 
 #[derive(Debug)]
@@ -154,6 +157,8 @@ impl SimNode {
             lvdt_mv: self.store.signed(drive::ANALOG_INPUT_1) as i16,
             current_a: self.drive.axis.physics.motion.current_a,
             fault: self.drive.fault,
+            target_mm: self.drive.target_counts() * self.mm_per_count,
+            set_points_taken: self.drive.set_points_taken,
         }
     }
 

@@ -69,10 +69,12 @@ impl Handshake {
     }
 
     /// Leaves drive `index` out of set-points (`true`) or takes it back: an excluded
-    /// drive is idle and raises nothing.
+    /// drive is idle and raises nothing; its "target reached" is about its stop, not a
+    /// set-point.
     pub fn exclude(&mut self, index: usize, excluded: bool) {
         self.excluded[index] = excluded;
         self.phases[index] = Phase::Idle;
+        self.acked[index] = false;
     }
 
     pub fn excluded(&self, index: usize) -> bool {

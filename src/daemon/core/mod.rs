@@ -156,8 +156,19 @@ pub struct Core {
     /// The time of the input being handled.
     now: Instant,
     /// Drives sent a quick stop and not yet seen stopping, with when it was sent and
-    /// whether the SDO fallback went out.
-    stopping: Vec<Option<(Instant, bool)>>,
+    /// how many times the SDO fallback went out.
+    stopping: Vec<Option<(Instant, u8)>>,
+}
+
+/// SDO quick stops a drive not seen stopping gets before morphd says it gave up.
+const SDO_STOP_ATTEMPTS: u8 = 5;
+
+/// Whether a drive in `state` has taken a quick stop: stopping (quick stop active) or
+/// out of the states a single controlword turns into torque (switched on, operation
+/// enabled). A drive seen switched on after a stop has not taken it yet: a procedure's
+/// "switch on" may still be ahead of the stop on the bus.
+fn stop_confirmed_by(state: State) -> bool {
+    !matches!(state, State::SwitchedOn | State::OperationEnabled)
 }
 
 impl Core {
@@ -476,8 +487,11 @@ impl Core {
         let mut by_sdo = Vec::new();
         for &node in nodes {
             let Some(i) = self.index_of(node) else { continue };
-            let stopped = self.drives[i].state.is_some_and(|s| !s.power_on());
+            // A running job (a reset enabling the drives) may have powered it since its
+            // last feedback, and a drive outside NMT operational sends none: only a stop
+            // confirmed after this one counts then.
             let operational = self.drives[i].nmt == Some(NmtState::Operational);
+            let stopped = self.job.is_none() && operational && self.drives[i].state.is_some_and(stop_confirmed_by);
             if self.drives[i].nmt == Some(NmtState::Stopped) {
                 // A stopped node serves no SDO (and ignores RPDOs): pre-operational first.
                 self.actions.push_back(Action::Nmt(crate::canopen::nmt::NmtCommand::PreOperational, node));
@@ -485,7 +499,7 @@ impl Core {
             if !operational {
                 by_sdo.push(node);
             }
-            self.stopping[i] = (!stopped).then_some((now, !operational));
+            self.stopping[i] = (!stopped).then_some((now, u8::from(!operational)));
             self.drives[i].stop_unconfirmed = !stopped;
         }
         if !by_sdo.is_empty() {
@@ -499,10 +513,10 @@ impl Core {
         let period = self.config.network.sync_period;
         let mut by_sdo = Vec::new();
         for i in 0..self.drives.len() {
-            if let Some((sent, false)) = self.stopping[i]
+            if let Some((sent, 0)) = self.stopping[i]
                 && now >= sent + period
             {
-                self.stopping[i] = Some((sent, true));
+                self.stopping[i] = Some((sent, 1));
                 by_sdo.push(self.drives[i].node);
             }
         }
@@ -517,16 +531,50 @@ impl Core {
     pub fn handle_sdo_stop(&mut self, node: NodeId, result: Result<u16, String>) {
         let Some(i) = self.index_of(node) else { return };
         match result {
-            Ok(word)
-                if !State::from_statusword(word).power_on()
-                    || State::from_statusword(word) == State::QuickStopActive =>
-            {
+            Ok(word) if stop_confirmed_by(State::from_statusword(word)) => {
                 self.stopping[i] = None;
                 self.drives[i].stop_unconfirmed = false;
                 self.log(format!("node {node}: stop confirmed over SDO (statusword 0x{word:04X})"));
             }
-            Ok(word) => self.log(format!("node {node} did not confirm the quick stop: statusword 0x{word:04X}")),
-            Err(e) => self.log(format!("node {node} did not confirm the quick stop: {e}")),
+            Ok(word) => {
+                self.log(format!("node {node} did not confirm the quick stop: statusword 0x{word:04X}"));
+                self.retry_sdo_stop(i);
+            }
+            Err(e) => {
+                self.log(format!("node {node} did not confirm the quick stop: {e}"));
+                self.retry_sdo_stop(i);
+            }
+        }
+    }
+
+    /// A drive still not seen stopping after an SDO quick stop gets it again, after an
+    /// NMT pre-operational (a node that another master put in NMT stopped, unseen by its
+    /// heartbeat yet, serves no SDO), up to `SDO_STOP_ATTEMPTS` times; then it is said.
+    fn retry_sdo_stop(&mut self, i: usize) {
+        let node = self.drives[i].node;
+        let Some((sent, attempts)) = self.stopping[i] else { return };
+        if attempts >= SDO_STOP_ATTEMPTS {
+            return self.log(format!(
+                "node {node}: quick stop NOT confirmed after {attempts} SDO attempts: check the drive (its own watch of the master's heartbeat is the last stop)"
+            ));
+        }
+        self.stopping[i] = Some((sent, attempts + 1));
+        self.actions.push_back(Action::Nmt(crate::canopen::nmt::NmtCommand::PreOperational, node));
+        self.actions.push_back(Action::QuickStopBySdo(vec![node]));
+    }
+
+    /// A reset failed: the E-stop stands again, so the drives it did enable are stopped
+    /// again; each is confirmed by a feedback after this stop (one enabled just before
+    /// may not have been seen powered yet).
+    fn reset_failed(&mut self) {
+        let all = self.all_nodes();
+        self.quick_stop(&all, "the reset failed: the E-stop stands");
+        if self.bus.up {
+            let now = self.now;
+            for i in 0..self.drives.len() {
+                self.stopping[i] = Some(self.stopping[i].unwrap_or((now, 0)));
+                self.drives[i].stop_unconfirmed = true;
+            }
         }
     }
 
@@ -621,11 +669,30 @@ impl Core {
         }
     }
 
+    /// A drive's TPDO1 is not the mapping morphd wrote: it rebooted unseen (its boot-up
+    /// lost) or someone reconfigured it. Like a reboot: a fault, commissioned again at the
+    /// next reset, and its position zero is not trusted. Said once, not per frame.
+    fn foreign_mapping(&mut self, frame: &Frame, error: String) {
+        let node = crate::canopen::cob::classify(frame.id());
+        let crate::canopen::cob::CobKind::Tpdo(_, node) = node else { return self.log(error) };
+        if self.index_of(node).is_none() || self.needs_commission.contains(&node) {
+            return;
+        }
+        self.needs_commission.insert(node);
+        self.unreferenced.insert(node);
+        self.fault(
+            node,
+            format!(
+                "{error}: not the mapping morphd wrote (a reboot whose boot-up was lost, or another master): it is commissioned again at the next reset, and must be re-referenced or homed before it moves"
+            ),
+        );
+    }
+
     fn feedback(&mut self, frame: &Frame, now: Instant) {
         let Some(decoded) = self.decoder.decode(frame) else { return };
         let f = match decoded {
             Ok(f) => f,
-            Err(e) => return self.log(e),
+            Err(e) => return self.foreign_mapping(frame, e),
         };
         self.actions.push_back(Action::RecordFeedback { t_s: self.t_s(now), feedback: f });
         let Some(i) = self.index_of(f.node) else { return };
@@ -641,7 +708,7 @@ impl Core {
         self.watch.seen(i, now);
         self.verify_reference(i);
         let state = State::from_statusword(f.statusword);
-        if self.stopping[i].is_some() && (!state.power_on() || state == State::QuickStopActive) {
+        if self.stopping[i].is_some() && stop_confirmed_by(state) {
             self.stopping[i] = None;
             self.drives[i].stop_unconfirmed = false;
         }
@@ -774,9 +841,16 @@ impl Core {
             }
             (Job::Reset { recommission, .. }, Err(JobFailure::Commissioning(report))) => {
                 self.needs_commission.extend(recommission);
+                self.reset_failed();
                 Err(Refusal::Failed(format!("re-commissioning failed:\n{report}")))
             }
-            (Job::Reset { .. }, Err(JobFailure::Procedure(e))) => Err(Refusal::Failed(e)),
+            (Job::Reset { recommission, .. }, Err(JobFailure::Procedure(e))) => {
+                // Which of its drives were commissioned before it failed is not known here:
+                // the next reset commissions them all again (the writes are idempotent).
+                self.needs_commission.extend(recommission);
+                self.reset_failed();
+                Err(Refusal::Failed(e))
+            }
             (Job::Recommission(nodes), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
                 self.needs_commission.extend(nodes);
                 self.log(format!("re-commissioning after the bus outage failed; a reset tries again:\n{e}"));
