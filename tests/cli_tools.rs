@@ -282,7 +282,7 @@ fn demo_runs_either_strategy_and_flight_case_19_converges() {
 fn sigterm_during_commissioning_ends_the_transfer_writes_nothing_more_and_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let config = slow_config(dir.path());
-    let o = terminated_after_2_5_s(&[
+    let o = terminated_during_commissioning(&[
         "commission",
         "--config",
         config.to_str().unwrap(),
@@ -307,7 +307,7 @@ fn sigterm_during_commissioning_ends_the_transfer_writes_nothing_more_and_says_s
 fn sigterm_during_the_start_up_commissioning_of_run_starts_nothing_and_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let config = slow_config(dir.path());
-    let o = terminated_after_2_5_s(&[
+    let o = terminated_during_commissioning(&[
         "run",
         "--config",
         config.to_str().unwrap(),
@@ -344,16 +344,43 @@ fn slow_config(dir: &std::path::Path) -> std::path::PathBuf {
 
 /// Runs morphd with `args`, sends it SIGTERM after 2.5 s (mid-commissioning with
 /// `slow_config`), and returns how it ended.
-fn terminated_after_2_5_s(args: &[&str]) -> Output {
-    let child = Command::new(env!("CARGO_BIN_EXE_morphd"))
+fn terminated_during_commissioning(args: &[&str]) -> Output {
+    use std::io::BufRead;
+    // Waits for the event, not for a time: SIGTERM once the third commissioning write is
+    // logged (writes under way), however long the gain check before them took.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_morphd"))
         .args(args)
+        .env("MORPHD_LOG", "info,morphd::daemon::commission=debug")
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(2500));
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut kept = String::new();
+        let mut writes = 0;
+        for line in std::io::BufReader::new(stderr).lines() {
+            let line = line.unwrap();
+            if line.contains("DEBUG") {
+                if line.contains(" wrote ") {
+                    writes += 1;
+                    if writes == 3 {
+                        let _ = tx.send(());
+                    }
+                }
+                continue;
+            }
+            kept.push_str(&line);
+            kept.push('\n');
+        }
+        kept
+    });
+    rx.recv_timeout(std::time::Duration::from_secs(120)).expect("commissioning writes begin");
     assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
-    child.wait_with_output().unwrap()
+    let mut o = child.wait_with_output().unwrap();
+    o.stderr = reader.join().unwrap().into_bytes();
+    o
 }
 
 /// What `run` can refuse before it touches a drive: a port in use, a recording folder

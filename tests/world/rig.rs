@@ -269,7 +269,6 @@ impl World {
         self.job_running && matches!(self.current, Some(Job::Reset { .. }))
     }
 
-
     pub fn link(&mut self, up: bool) {
         if up != self.link_down {
             return;
