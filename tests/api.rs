@@ -109,16 +109,24 @@ async fn endpoints_and_refusals() {
     assert!(page.contains("E-STOP") && page.contains("/api/events"), "the operator page");
 }
 
+/// The token guards everything but the status and the E-stop: a stop never waits for a
+/// credential (before: 401, and the wing kept moving).
 #[tokio::test(start_paused = true)]
-async fn a_token_guards_everything_but_status() {
+async fn a_token_guards_everything_but_status_and_the_estop() {
     let sup = daemon().await;
-    let app = api::router(ApiState::new(sup, Some("0123456789abcdef".into())));
+    let app = api::router(ApiState::new(sup.clone(), Some("0123456789abcdef".into())));
     assert_eq!(call(&app, "GET", "/api/status", None, None).await.0, StatusCode::OK);
-    let (code, e) = call(&app, "POST", "/api/estop", None, None).await;
+    let (code, e) = call(&app, "POST", "/api/reset", None, None).await;
     assert_eq!(code, StatusCode::UNAUTHORIZED);
     assert!(e["error"].as_str().unwrap().contains("Bearer"));
-    assert_eq!(call(&app, "POST", "/api/estop", None, Some("wrong")).await.0, StatusCode::UNAUTHORIZED);
+    assert_eq!(
+        call(&app, "POST", "/api/mode", Some(r#"{"mode": "manual"}"#), Some("wrong")).await.0,
+        StatusCode::UNAUTHORIZED
+    );
     assert_eq!(call(&app, "GET", "/api/flight-cases", None, None).await.0, StatusCode::UNAUTHORIZED);
+    assert_eq!(call(&app, "POST", "/api/estop", None, None).await.0, StatusCode::OK);
+    assert_eq!(sup.status().mode, morphd::daemon::status::Mode::Estop);
+    assert_eq!(call(&app, "POST", "/api/estop", None, Some("wrong")).await.0, StatusCode::OK);
     assert_eq!(call(&app, "POST", "/api/estop", None, Some("0123456789abcdef")).await.0, StatusCode::OK);
     assert!(api::check_listen(&"0.0.0.0:8080".parse().unwrap(), &None).is_err());
     assert!(api::check_listen(&"0.0.0.0:8080".parse().unwrap(), &Some("0123456789abcdef".into())).is_ok());
@@ -201,6 +209,20 @@ async fn other_origins_rebinding_hosts_and_non_json_posts_are_refused() {
     assert_eq!((code, r["mode"].as_str()), (StatusCode::OK, Some("manual")), "{r}");
     let (code, r) = raw(&app, "POST", "/api/estop", &[("host", "localhost:8080"), json], "").await;
     assert_eq!((code, r["mode"].as_str()), (StatusCode::OK, Some("estop")), "{r}");
+    // The E-stop takes what rig scripts send: a form type, text, no type, a body, no
+    // Host a browser would send; only a page of another origin is refused.
+    for headers in [
+        vec![host, ("content-type", "application/x-www-form-urlencoded")],
+        vec![host, ("content-type", "text/plain")],
+        vec![host],
+        vec![("host", "rig-pc.lab:8080")],
+    ] {
+        sup.request(morphd::daemon::supervisor::Request::Reset).await.unwrap();
+        let (code, r) = raw(&app, "POST", "/api/estop", &headers, "stop=1").await;
+        assert_eq!((code, r["mode"].as_str()), (StatusCode::OK, Some("estop")), "{headers:?}: {r}");
+    }
+    let (code, _) = raw(&app, "POST", "/api/estop", &[host, ("origin", "http://evil.example")], "").await;
+    assert_eq!(code, StatusCode::FORBIDDEN);
     // 405 with the JSON error body; HEAD like GET.
     let (code, e) = raw(&app, "GET", "/api/estop", &[host], "").await;
     assert_eq!(code, StatusCode::METHOD_NOT_ALLOWED);

@@ -70,17 +70,7 @@ pub fn check(policy: &HostPolicy, method: &Method, headers: &HeaderMap) -> Resul
             host_name(host)
         )));
     }
-    if let Some(origin) = header("origin") {
-        let own = origin
-            .strip_prefix("http://")
-            .or_else(|| origin.strip_prefix("https://"))
-            .is_some_and(|rest| rest.eq_ignore_ascii_case(host.trim()));
-        if !own {
-            return Err(forbidden(format!(
-                "Origin {origin:?} is not this server's own (http://{host}): pages on other origins may not use this API"
-            )));
-        }
-    }
+    check_origin(headers, host)?;
     if method == Method::POST {
         let json = header("content-type")
             .and_then(|v| v.split(';').next())
@@ -93,6 +83,31 @@ pub fn check(policy: &HostPolicy, method: &Method, headers: &HeaderMap) -> Resul
         }
     }
     Ok(())
+}
+
+/// A browser's request from a page of another origin is refused.
+fn check_origin(headers: &HeaderMap, host: &str) -> Result<(), ApiError> {
+    let Some(origin) = headers.get("origin").map(|v| v.to_str().unwrap_or("\u{fffd}")) else { return Ok(()) };
+    let own = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"))
+        .is_some_and(|rest| rest.eq_ignore_ascii_case(host.trim()));
+    if own {
+        return Ok(());
+    }
+    Err(forbidden(format!(
+        "Origin {origin:?} is not this server's own (http://{host}): pages on other origins may not use this API"
+    )))
+}
+
+/// `POST /api/estop` is never blocked by what a rig script gets wrong: any Host, any
+/// content type (LabVIEW and MATLAB send form types by default), no token. Only a page
+/// of another origin is refused, as everywhere. A stop can do no harm that a token
+/// would prevent; the cost, that anyone who reaches the port can stop the wing, is
+/// stated in the README.
+pub fn check_stop(headers: &HeaderMap) -> Result<(), ApiError> {
+    let host = headers.get("host").map(|v| v.to_str().unwrap_or("\u{fffd}")).unwrap_or("");
+    check_origin(headers, host)
 }
 
 /// Whether the request carries the token: `Authorization: Bearer <token>`, the scheme

@@ -206,10 +206,9 @@ fn no_value(body: &axum::body::Bytes) -> Result<(), ApiError> {
     Err(ApiError(StatusCode::BAD_REQUEST, "this request takes no value: send {} (or nothing) as its body".into()))
 }
 
-async fn estop(State(s): State<ApiState>, body: axum::body::Bytes) -> Reply {
-    // Stop first, judge the body after: a malformed E-stop still stops.
-    let r = done(&s.sup, Command::Estop).await;
-    no_value(&body).and(r)
+async fn estop(State(s): State<ApiState>) -> Reply {
+    // Whatever the body (a form, text, nothing): a stop is a stop.
+    done(&s.sup, Command::Estop).await
 }
 
 async fn reset(State(s): State<ApiState>, body: axum::body::Bytes) -> Reply {
@@ -228,6 +227,13 @@ async fn authorize(
     req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
+    if req.method() == Method::POST && req.uri().path() == "/api/estop" {
+        guard::check_stop(&headers)?;
+        if s.token.as_ref().is_some_and(|t| !guard::token_ok(&headers, t)) {
+            tracing::warn!("E-stop from a client without the API token: taken");
+        }
+        return Ok(next.run(req).await);
+    }
     guard::check(&s.hosts, req.method(), &headers)?;
     // The page itself is static; every request it makes carries the token.
     let read = req.method() == Method::GET || req.method() == Method::HEAD;
