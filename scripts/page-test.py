@@ -93,6 +93,18 @@ class Page:
                           "mode: $('mode').textContent, msg: $('msg').textContent, estate: $('estate').textContent})")
         raise SystemExit(f"page-test: FAILED: {what} within {seconds} s; the page: {state}")
 
+    def mouse_click(self, element_id):
+        """A real mouse click at the element's centre (what a dialog can block; a
+        script's element.click() it cannot)."""
+        box = self.eval(f"(() => {{ const r = $('{element_id}').getBoundingClientRect(); "
+                        "return [r.left + r.width / 2, r.top + r.height / 2]; })()")
+        for kind in ("mousePressed", "mouseReleased"):
+            self.call("Input.dispatchMouseEvent", type=kind, x=box[0], y=box[1], button="left", clickCount=1)
+
+    def key(self, key, code, key_code):
+        for kind in ("keyDown", "keyUp"):
+            self.call("Input.dispatchKeyEvent", type=kind, key=key, code=code, windowsVirtualKeyCode=key_code)
+
     def screenshot(self, name):
         import base64
         data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
@@ -162,6 +174,22 @@ def main():
         page.eval("$('confirm-no').click()")
         time.sleep(0.3)
         check(page.eval("$('mode').textContent") == "flight_case 20", "cancelled: nothing happened")
+
+        # The E-STOP under an open confirmation, by a real mouse click (a modal dialog
+        # made it dead: the wing kept moving), then by the Esc key.
+        page.eval("$('mode-homing').click()")
+        page.wait("$('confirm').open", 2, "homing asks again")
+        page.mouse_click("estop")
+        page.wait("$('mode').textContent === 'estop'", 3, "a mouse click on E-STOP under the dialog stops the wing")
+        check(not page.eval("$('confirm').open"), "and cancels the confirmation")
+        page.eval("$('reset').click()")
+        page.wait("$('mode').textContent === 'manual'", 15, "reset again")
+        page.eval("$('mode-homing').click()")
+        page.wait("$('confirm').open", 2, "homing asks once more")
+        page.key("Escape", "Escape", 27)
+        page.wait("$('mode').textContent === 'estop'", 3, "Esc stops the wing, the dialog open")
+        page.eval("$('reset').click()")
+        page.wait("$('mode').textContent === 'manual'", 15, "reset once more")
 
         demo.send_signal(signal.SIGKILL)
         demo.wait()
