@@ -432,16 +432,23 @@ async fn an_estop_during_any_procedure_leaves_every_drive_unpowered_until_a_rese
     assert!(sim_states(&r).await.iter().all(|&s| s == State::OperationEnabled));
 }
 
+/// The built-in rig with the LVDT trim off (set-points are then exactly the targets),
+/// every drive enabled.
+async fn enabled_rig_without_trim() -> Rig {
+    let mut config = morphd::config::builtin();
+    config.supervision.lvdt_trim_per_s = 0.0;
+    let r = rig_with(config, None).await;
+    wait_for(&r.sup, 2.0, all_enabled).await;
+    r
+}
+
 /// An E-stop in the middle of a homing leaves the drives in homing mode (0x6060 = 6);
 /// the reset puts the strategy's mode back before enabling, so the next set-point moves
 /// the drives (in homing mode its bit 4 would home them again: no motion, the present
 /// position made zero). Found by the world simulation (`tests/world.rs`, seed 20).
 #[tokio::test(start_paused = true)]
 async fn a_reset_after_an_estop_during_homing_moves_on_the_next_set_point() {
-    let mut config = morphd::config::builtin();
-    config.supervision.lvdt_trim_per_s = 0.0;
-    let r = rig_with(config, None).await;
-    wait_for(&r.sup, 2.0, all_enabled).await;
+    let r = enabled_rig_without_trim().await;
     let nodes: Vec<NodeId> = morphd::config::builtin().drives.iter().map(|d| d.node_id).collect();
     r.sup.request(Request::Setpoint(vec![0.3; 4])).await.unwrap();
     tokio::time::sleep(Duration::from_millis(1500)).await;
@@ -474,10 +481,7 @@ async fn a_reset_after_an_estop_during_homing_moves_on_the_next_set_point() {
 /// 10 trials with the trim off, each ending where the second set-point points.
 #[tokio::test(start_paused = true)]
 async fn two_set_points_15_ms_apart_are_both_taken_by_every_drive() {
-    let mut config = morphd::config::builtin();
-    config.supervision.lvdt_trim_per_s = 0.0;
-    let r = rig_with(config, None).await;
-    wait_for(&r.sup, 2.0, all_enabled).await;
+    let r = enabled_rig_without_trim().await;
     for trial in 0..10u32 {
         let a = 0.2 + 0.1 * f64::from(trial % 4);
         let b = a + 0.3;

@@ -36,7 +36,6 @@ fn a_quiet_world_brings_the_rig_up_and_holds_it() {
         let snap = s.snapshot();
         assert!((snap.position_mm - snap.target_mm).abs() < 0.01, "{snap:?}");
     }
-    println!("{:?}", w.core.status().log);
 }
 
 fn env_u64(name: &str) -> Option<u64> {

@@ -7,7 +7,7 @@ use std::future::Future;
 use tokio::time::Instant;
 
 use crate::bus::{BusHandle, RequestError};
-use crate::canopen::NodeId;
+use crate::canopen::{NodeId, ObjectIndex};
 use crate::cia402::enable::POLL;
 use crate::cia402::{EnableError, EnableStep, Enabler, Homing, HomingError, HomingStep};
 use crate::od::{DataType, Value};
@@ -102,9 +102,15 @@ pub async fn enable_drive(h: &BusHandle, node: NodeId, timeout: std::time::Durat
 /// acknowledge) and the home position 0x2081 (a re-reference stopped mid-way leaves its
 /// counts there for the next homing).
 pub async fn restore_operation(h: &BusHandle, node: NodeId, mode: i8) -> Result<(), ProcedureError> {
-    let sdo = |error| ProcedureError::Sdo { node, error };
-    h.write(node, HOME_POSITION, &Value::Signed(0), DataType::Integer32).await.map_err(sdo)?;
-    h.write(node, MODE, &Value::Signed(mode.into()), DataType::Integer8).await.map_err(sdo)
+    for (object, value, t) in restore_writes(mode) {
+        h.write(node, object, &value, t).await.map_err(|error| ProcedureError::Sdo { node, error })?;
+    }
+    Ok(())
+}
+
+/// The writes of `restore_operation`, in order (the world simulation runs them too).
+pub fn restore_writes(mode: i8) -> [(ObjectIndex, Value, DataType); 2] {
+    [(HOME_POSITION, Value::Signed(0), DataType::Integer32), (MODE, Value::Signed(mode.into()), DataType::Integer8)]
 }
 
 /// Homing with method 35 on one drive; whatever happens, the mode goes back to

@@ -389,12 +389,11 @@ impl World {
                 .into_iter()
                 .map(|n| {
                     let mut ops = if recommission.contains(&n) { self.commission_ops(index(n)) } else { Vec::new() };
-                    ops.extend([
-                        Op::Nmt(NmtCommand::Start),
-                        Op::Write(objects::HOME_POSITION, 0i32.to_le_bytes().to_vec()),
-                        Op::Write(objects::MODES_OF_OPERATION, vec![mode as u8]),
-                        Op::Enable,
-                    ]);
+                    ops.push(Op::Nmt(NmtCommand::Start));
+                    for (o, v, t) in morphd::daemon::procedures::restore_writes(mode) {
+                        ops.push(Op::Write(o, v.to_bytes(t).unwrap()));
+                    }
+                    ops.push(Op::Enable);
                     Task::new(n, ops)
                 })
                 .collect(),

@@ -11,7 +11,6 @@
 //! whatever fault already stands.
 
 use super::Core;
-use crate::cia402::State;
 
 /// Measured positions may exceed the neighbour limit by this much (the LVDT-free
 /// encoder positions of two drives mid-profile) before it is a fault.
@@ -32,7 +31,7 @@ impl Core {
     pub(super) fn check_foreign(&mut self, i: usize) {
         let d = &self.drives[i];
         let Some(state) = d.state else { return };
-        let powered = matches!(state, State::SwitchedOn | State::OperationEnabled);
+        let powered = !super::stop_confirmed_by(state);
         if self.held_stopped(i) && self.stopping[i].is_none() && powered && self.bus.up {
             return self.foreign(
                 i,
