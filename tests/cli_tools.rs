@@ -143,6 +143,8 @@ fn bench_cycle_prints_its_figures_as_json() {
         "sync_period_max_us",
         "cycle_latency_p99_us",
         "cpu_percent",
+        "daemon_cpu_percent",
+        "sim_cpu_percent",
         "rss_mb",
     ] {
         assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {v}");
@@ -653,4 +655,90 @@ fn sighup_stops_the_wing_and_closes_the_recording_like_sigterm() {
         let last = log.lines().rev().find(|l| l.contains(&id)).unwrap_or_else(|| panic!("no RPDO1 of node {node}"));
         assert!(last.contains(&format!("{id}0000")), "node {node}: {last}");
     }
+}
+
+/// The scheduling policy of each thread of `pid`, by thread name (field 41 of
+/// /proc/PID/task/TID/stat: 0 normal, 1 SCHED_FIFO).
+fn thread_policies(pid: u32) -> Vec<(String, u32)> {
+    let mut out = Vec::new();
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return out };
+    for t in tasks.flatten() {
+        let (Ok(comm), Ok(stat)) =
+            (std::fs::read_to_string(t.path().join("comm")), std::fs::read_to_string(t.path().join("stat")))
+        else {
+            continue;
+        };
+        // The fields after the command name's closing parenthesis start at field 3.
+        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { continue };
+        if let Some(policy) = rest.split_whitespace().nth(41 - 3).and_then(|p| p.parse().ok()) {
+            out.push((comm.trim().to_string(), policy));
+        }
+    }
+    out
+}
+
+/// Whether this system lets a thread of this process take SCHED_FIFO (root, or
+/// CAP_SYS_NICE, or an rtprio limit).
+fn fifo_allowed() -> bool {
+    std::thread::spawn(|| {
+        let p = libc::sched_param { sched_priority: 40 };
+        // SAFETY: a plain syscall on this short-lived thread.
+        unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
+    })
+    .join()
+    .unwrap()
+}
+
+/// `[supervision] realtime = true`: where the system allows it, the daemon's thread runs
+/// SCHED_FIFO and the simulated drives' thread does not; where it does not (here made so
+/// by dropping CAP_SYS_NICE and the rtprio limit), the daemon does not start and says
+/// which limit to raise.
+#[test]
+fn realtime_scheduling_is_taken_or_its_refusal_names_the_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = morphd::config::WING_TOML.replace("# realtime = true ", "realtime = true   ").replace(
+        "flight_cases = \"flight-cases.csv\"",
+        &format!("flight_cases = {:?}", root.join("configs/flight-cases.csv")),
+    );
+    assert!(text.contains("\nrealtime = true"), "the configuration's realtime line moved");
+    let config = dir.path().join("rt.toml");
+    std::fs::write(&config, text).unwrap();
+    let config = config.to_str().unwrap();
+    let exe = env!("CARGO_BIN_EXE_morphd");
+    if fifo_allowed() {
+        let mut child = Command::new(exe)
+            .args(["demo", "--config", config, "--seconds", "30", "--listen", "127.0.0.1:0"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        // Wait (an event, not a time) until the drives' thread exists.
+        let mut policies = Vec::new();
+        for _ in 0..600 {
+            policies = thread_policies(child.id());
+            if policies.iter().any(|(n, _)| n == "sim-drives") {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+        let main = policies.iter().find(|(n, _)| n == "morphd").map(|p| p.1);
+        let sims = policies.iter().find(|(n, _)| n == "sim-drives").map(|p| p.1);
+        assert_eq!((main, sims), (Some(1), Some(0)), "{policies:?}");
+    }
+    // The refusal: no CAP_SYS_NICE (setpriv drops it from root's bounding set; another
+    // user has none) and no rtprio limit.
+    let root_user =
+        fifo_allowed() && Command::new("setpriv").arg("--version").output().is_ok_and(|o| o.status.success());
+    let mut cmd = Command::new("prlimit");
+    cmd.arg("--rtprio=0");
+    if root_user {
+        cmd.args(["setpriv", "--bounding-set=-sys_nice", "--inh-caps=-sys_nice"]);
+    }
+    let o = cmd.args([exe, "demo", "--config", config, "--seconds", "1", "--listen", "127.0.0.1:0"]).output().unwrap();
+    assert!(!o.status.success(), "{}", out(&o));
+    let e = err(&o);
+    assert!(e.contains("SCHED_FIFO priority 40") && e.contains("LimitRTPRIO=40"), "{e}");
 }

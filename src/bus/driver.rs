@@ -254,6 +254,9 @@ async fn run(
             }
             match link.send(f).await {
                 Ok(()) => {
+                    if f.raw_id() == crate::canopen::cob::SYNC {
+                        master.sync_sent(now());
+                    }
                     tracing::trace!(bus = link.name(), "tx {f}");
                     stats.lock().expect("stats").frame(&f, true, Instant::now().into_std());
                     out.tap(Direction::Tx, TapFrame::CanOpen(f));

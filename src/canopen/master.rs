@@ -181,6 +181,13 @@ impl Master {
         self.sync = None;
     }
 
+    /// The driver put a SYNC on the bus at `now` (see [`SyncProducer::sent`]).
+    pub fn sync_sent(&mut self, now: Instant) {
+        if let Some(s) = self.sync.as_mut() {
+            s.sent(now);
+        }
+    }
+
     /// Produces the master's own heartbeat as `node` every `period`.
     pub fn start_heartbeat(&mut self, node: NodeId, period: Duration, now: Instant) {
         self.producer = Some(HeartbeatProducer::new(node, period, now));

@@ -14,13 +14,15 @@ pub struct SyncProducer {
     period: Duration,
     next: Option<Instant>,
     pending: u32,
+    /// When the last SYNC was put on the bus, as its sender reported ([`Self::sent`]).
+    last_sent: Option<Instant>,
     /// Periods skipped because the producer was polled late.
     pub missed: u64,
 }
 
 impl SyncProducer {
     pub fn new(period: Duration) -> Self {
-        SyncProducer { period, next: None, pending: 0, missed: 0 }
+        SyncProducer { period, next: None, pending: 0, last_sent: None, missed: 0 }
     }
 
     pub fn period(&self) -> Duration {
@@ -35,6 +37,14 @@ impl SyncProducer {
     pub fn stop(&mut self) {
         self.next = None;
         self.pending = 0;
+        self.last_sent = None;
+    }
+
+    /// The sender put a SYNC on the bus at `now`. A host that was preempted between
+    /// producing a SYNC and sending it sends it late; the next deadline then comes soon
+    /// after, and is skipped if it is within half a period of this one.
+    pub fn sent(&mut self, now: Instant) {
+        self.last_sent = Some(now);
     }
 
     pub fn is_running(&self) -> bool {
@@ -49,6 +59,15 @@ impl SyncProducer {
     pub fn handle_timeout(&mut self, now: Instant) {
         let Some(next) = self.next else { return };
         if now < next {
+            return;
+        }
+        if let Some(last) = self.last_sent
+            && now.saturating_duration_since(last) < self.period / 2
+        {
+            // The previous SYNC went out late, so close before this deadline: this one
+            // is skipped, and the grid starts again from the one sent.
+            self.missed += 1;
+            self.next = Some(last + self.period);
             return;
         }
         let behind = now - next;
@@ -102,5 +121,27 @@ mod tests {
         assert_eq!(s.poll_timeout(), Some(t0 + Duration::from_micros(49_900)));
         s.stop();
         assert_eq!(s.poll_timeout(), None);
+    }
+
+    #[test]
+    fn a_sync_sent_late_is_not_followed_by_one_a_few_microseconds_later() {
+        let t0 = Instant::now();
+        let us = Duration::from_micros;
+        let mut s = SyncProducer::new(us(1000));
+        s.start(t0);
+        s.handle_timeout(t0);
+        assert!(s.poll_transmit().is_some());
+        s.sent(t0);
+        // Produced on time at 1000 us, but the sender was preempted: on the bus at 1995.
+        s.handle_timeout(t0 + us(1000));
+        assert!(s.poll_transmit().is_some());
+        s.sent(t0 + us(1995));
+        // The 2000 us deadline is 5 us after it: skipped, counted, the next at 2995.
+        s.handle_timeout(t0 + us(2000));
+        assert_eq!(s.poll_transmit(), None);
+        assert_eq!(s.missed, 1);
+        assert_eq!(s.poll_timeout(), Some(t0 + us(2995)));
+        s.handle_timeout(t0 + us(2995));
+        assert!(s.poll_transmit().is_some());
     }
 }

@@ -72,7 +72,9 @@ impl BusArg {
             // The tool's port first, so it hears the drives' boot-up messages.
             let port = BusPort::Memory(bus.port());
             let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
-            let (sims, _task) = runner::spawn(BusPort::Memory(bus.port()), config, Arc::clone(od), &nodes);
+            // The drives on a thread of their own: a busy tool does not starve them.
+            let sims = runner::spawn_thread(BusPort::Memory(bus.port()), config, Arc::clone(od), &nodes)
+                .context("starting the simulated drives' thread")?;
             return Ok(OpenedBus { port, name, sims: Some(sims), memory: Some(bus), lock: None });
         }
         let port = BusPort::socketcan(&name).with_context(|| format!("opening --bus {name}"))?;
@@ -96,14 +98,21 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the async runtime")
 }
 
-/// The daemon's runtime (`run`, `demo`, `bench cycle`): two workers, so the API, the
-/// supervisor and the bus driver do not wait for each other.
-pub fn daemon_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
+/// The daemon's runtime (`run`, `demo`, `bench cycle`): one thread for the bus driver,
+/// the supervisor and the API (the gain check and file work go to its blocking pool).
+/// Measured with `bench cycle` (4 drives, 1 kHz, the drives on their own thread): two
+/// workers cost the daemon twice the CPU (25-31 % of a core against 15-16 %, nearly all
+/// of it cross-thread wake-ups) and lost 300-1,100 TPDOs in 10 s against 16-76.
+///
+/// With `[supervision] realtime = true` (`realtime`), the blocking pool's threads keep the
+/// normal policy when the thread that runs the runtime is made real time
+/// ([`super::realtime::apply`], once the bus and its simulated drives are up).
+pub fn daemon_runtime(realtime: bool) -> anyhow::Result<tokio::runtime::Runtime> {
+    let mut b = tokio::runtime::Builder::new_current_thread();
+    if realtime {
+        b.on_thread_start(super::realtime::leave);
+    }
+    b.enable_all().build().context("starting the async runtime")
 }
 
 /// Parses `--node N` (1..=127).

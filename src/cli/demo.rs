@@ -48,11 +48,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
         let ids: Vec<String> = table.cases.iter().map(|c| c.id.to_string()).collect();
         anyhow::bail!("--case {}: no such flight case in {} (it has {})", args.case, table.source, ids.join(", "));
     }
-    daemon_runtime()?.block_on(async {
+    daemon_runtime(config.supervision.realtime)?.block_on(async {
         let signals = super::signals::Stop::install()?;
         let listener = args.api.bind(&token).await?;
         let bus = BusArg { bus: Some(super::bus_arg::MEMORY_BUS.into()) };
         let opened = bus.open(&config, &od)?;
+        super::realtime::apply(config.supervision.realtime)?;
         println!("morphd demo: {} simulated EPOS2 drives on an in-process bus (no CAN hardware needed)", config.drives.len());
         let (h, _driver) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
         let sup = supervisor::start(h, Arc::clone(&config), od, StartOptions { commission: true, record: args.record.clone(), stop: None, wait_for_reset: false }).await?;

@@ -10,6 +10,7 @@ pub mod monitor;
 pub mod nmt;
 pub mod notify;
 pub mod od;
+pub mod realtime;
 pub mod report;
 pub mod run;
 pub mod sdo;

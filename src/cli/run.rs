@@ -167,11 +167,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let od = load_od(&config)?;
     let token = api::token(&config).map_err(|e| anyhow::anyhow!(e))?;
     api::check_listen(&args.api.listen, &token).map_err(|e| anyhow::anyhow!(e))?;
-    daemon_runtime()?.block_on(async {
+    daemon_runtime(config.supervision.realtime)?.block_on(async {
         // SIGINT, SIGTERM, SIGHUP: caught from here on, whatever the runtime is doing.
         let signals = Stop::install()?;
         let listener = args.api.bind(&token).await?;
         let opened = args.bus.open(&config, &od, "run")?;
+        super::realtime::apply(config.supervision.realtime)?;
         let (h, _driver) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
         // A signal during the start-up commissioning: the transfer under way ends,
         // nothing more is written, the report is printed, exit 4 (as `morphd commission`).

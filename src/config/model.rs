@@ -147,6 +147,9 @@ pub struct Supervision {
     /// Required on every API request but GET /api/status when listening off loopback
     /// (the environment variable MORPHD_API_TOKEN overrides it).
     pub api_token: Option<String>,
+    /// SCHED_FIFO for the daemon's thread and locked memory (`cli::realtime`); off by
+    /// default.
+    pub realtime: bool,
 }
 
 /// Who closes the position loop.

@@ -172,6 +172,7 @@ pub struct RawSupervision {
     pub fault_reaction: Option<S<String>>,
     pub enable_timeout_ms: Option<S<i64>>,
     pub api_token: Option<S<String>>,
+    pub realtime: Option<S<bool>>,
 }
 
 #[derive(Debug, Deserialize)]

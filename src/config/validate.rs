@@ -565,6 +565,7 @@ impl Validator<'_> {
                 None => Duration::from_secs(2),
             },
             api_token,
+            realtime: s.realtime.as_ref().is_some_and(|v| *v.get_ref()),
         })
     }
 

@@ -3,6 +3,7 @@
 //! nodes through a [`SimHandle`].
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
@@ -18,6 +19,7 @@ use crate::od::ObjectDictionary;
 enum SimCommand {
     Inject(NodeId, Fault),
     Snapshot(NodeId, oneshot::Sender<Option<Snapshot>>),
+    CpuTime(oneshot::Sender<Option<Duration>>),
 }
 
 /// Steers the simulated drives of one runner.
@@ -31,6 +33,7 @@ impl std::fmt::Debug for SimCommand {
         match self {
             SimCommand::Inject(n, fault) => write!(f, "Inject({n}, {fault:?})"),
             SimCommand::Snapshot(n, _) => write!(f, "Snapshot({n})"),
+            SimCommand::CpuTime(_) => write!(f, "CpuTime"),
         }
     }
 }
@@ -45,33 +48,80 @@ impl SimHandle {
         self.tx.send(SimCommand::Snapshot(node, tx)).ok()?;
         rx.await.ok().flatten()
     }
+
+    /// The CPU time the drives' own thread has used so far: `None` when they share the
+    /// caller's runtime ([`spawn`]), where it cannot be told apart from the caller's.
+    pub async fn cpu_time(&self) -> Option<Duration> {
+        let (tx, rx) = oneshot::channel();
+        self.tx.send(SimCommand::CpuTime(tx)).ok()?;
+        rx.await.ok().flatten()
+    }
 }
 
-/// Starts simulated drives for `nodes` on `port`. The task ends when the handle and
-/// the port are gone. Like a real drive, it outlives its interface: while the link is
-/// down the drives run on (their own watch of the master's heartbeat stops them) and
-/// what they send is lost.
+fn nodes_at(config: &Config, od: &Arc<ObjectDictionary>, nodes: &[NodeId]) -> Vec<SimNode> {
+    let now = Instant::now().into_std();
+    let mut sims: Vec<SimNode> = nodes.iter().map(|&n| SimNode::new(n, config, Arc::clone(od), now)).collect();
+    for (node, fault) in &config.sim.faults {
+        if let Some(s) = sims.iter_mut().find(|s| s.node() == *node) {
+            s.inject(fault.clone(), now);
+        }
+    }
+    sims
+}
+
+/// Starts simulated drives for `nodes` on `port`, as a task of the caller's runtime (so a
+/// test's paused clock is theirs too). The task ends when the handle and the port are
+/// gone. Like a real drive, it outlives its interface: while the link is down the drives
+/// run on (their own watch of the master's heartbeat stops them) and what they send is
+/// lost.
 pub fn spawn(
     port: BusPort,
     config: &Config,
     od: Arc<ObjectDictionary>,
     nodes: &[NodeId],
 ) -> (SimHandle, tokio::task::JoinHandle<Result<(), BusError>>) {
-    let now = Instant::now().into_std();
-    let mut sims: Vec<SimNode> = nodes.iter().map(|&n| SimNode::new(n, config, Arc::clone(&od), now)).collect();
-    for (node, fault) in &config.sim.faults {
-        if let Some(s) = sims.iter_mut().find(|s| s.node() == *node) {
-            s.inject(fault.clone(), now);
-        }
-    }
+    let sims = nodes_at(config, &od, nodes);
     let (tx, rx) = mpsc::unbounded_channel();
-    (SimHandle { tx }, tokio::spawn(run(Link::new(port), sims, rx)))
+    (SimHandle { tx }, tokio::spawn(run(Link::new(port), sims, rx, false)))
+}
+
+/// Starts simulated drives for `nodes` on `port` on a thread of their own with its own
+/// runtime, as real drives are computers of their own: a daemon that is busy, or
+/// stopped by a signal, does not also starve its drives (`--bus mem`, `demo`, `bench
+/// cycle`). Real time only. The thread ends when the handle and the port are gone.
+pub fn spawn_thread(
+    port: BusPort,
+    config: &Config,
+    od: Arc<ObjectDictionary>,
+    nodes: &[NodeId],
+) -> std::io::Result<SimHandle> {
+    let sims = nodes_at(config, &od, nodes);
+    let (tx, rx) = mpsc::unbounded_channel();
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    std::thread::Builder::new().name("sim-drives".into()).spawn(move || {
+        if let Err(e) = rt.block_on(run(Link::new(port), sims, rx, true)) {
+            tracing::warn!("the simulated drives stopped: {e}");
+        }
+    })?;
+    Ok(SimHandle { tx })
+}
+
+/// The CPU time (user + system) of the calling thread (`RUSAGE_THREAD`) or the process
+/// (`RUSAGE_SELF`).
+pub fn cpu_time(who: nix::sys::resource::UsageWho) -> Option<Duration> {
+    let u = nix::sys::resource::getrusage(who).ok()?;
+    let tv = |t: nix::sys::time::TimeVal| {
+        Duration::from_secs(u64::try_from(t.tv_sec()).unwrap_or(0))
+            + Duration::from_micros(u64::try_from(t.tv_usec()).unwrap_or(0))
+    };
+    Some(tv(u.user_time()) + tv(u.system_time()))
 }
 
 async fn run(
     mut port: Link,
     mut sims: Vec<SimNode>,
     mut commands: mpsc::UnboundedReceiver<SimCommand>,
+    own_thread: bool,
 ) -> Result<(), BusError> {
     let mut commands_open = true;
     loop {
@@ -117,6 +167,9 @@ async fn run(
                         s.snapshot()
                     });
                     let _ = reply.send(snap);
+                }
+                Some(SimCommand::CpuTime(reply)) => {
+                    let _ = reply.send(if own_thread { cpu_time(nix::sys::resource::UsageWho::RUSAGE_THREAD) } else { None });
                 }
             },
             () = timer => {

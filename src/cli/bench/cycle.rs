@@ -5,8 +5,10 @@
 //! the cycle latency (last feedback TPDO of a cycle to the last RPDO answering it), the
 //! process's CPU time and resident memory. Real time, the multi-thread runtime of `run`.
 //!
-//! The process holds the simulated drives too (their physics at 100 kHz is most of the
-//! CPU): `cpu_percent` is the whole process's, one core being 100. The SYNC periods are
+//! The process holds the simulated drives too, on a thread of their own (their physics at
+//! 100 kHz is most of the CPU): `cpu_percent` is the whole process's, one core being 100,
+//! `sim_cpu_percent` the drives' thread's, `daemon_cpu_percent` the rest (the watcher
+//! included, so an upper bound of the daemon's). The SYNC periods are
 //! given twice: as the watcher saw them arrive (`sync_period_*`, its own scheduling
 //! included) and as the driver sent them (`sent_sync_*`, from its tap).
 
@@ -129,11 +131,57 @@ pub fn figures(timeline: &[(Instant, Frame)], nodes: &[u8], period: Duration, rp
 
 /// The process's CPU time so far (user + system).
 fn cpu_time() -> Duration {
-    // SAFETY: getrusage fills the struct it is given.
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
-    let tv = |t: libc::timeval| Duration::from_secs(t.tv_sec as u64) + Duration::from_micros(t.tv_usec as u64);
-    tv(u.ru_utime) + tv(u.ru_stime)
+    crate::sim::runner::cpu_time(nix::sys::resource::UsageWho::RUSAGE_SELF).unwrap_or_default()
+}
+
+/// What the watcher saw, and the CPU time its thread used.
+struct Watched {
+    timeline: Timeline,
+    sync_sent: Vec<std::time::SystemTime>,
+    cpu: Duration,
+}
+
+/// The watcher: one more member of the bus, on a thread of its own (so its cost, a
+/// timestamp and a push per frame, is not counted as the daemon's), for `window`.
+fn watch_on_own_thread(
+    port: crate::bus::MemoryPort,
+    mut sent: tokio::sync::mpsc::UnboundedReceiver<bus::Tapped>,
+    window: Duration,
+    capacity: usize,
+) -> anyhow::Result<tokio::sync::oneshot::Receiver<Watched>> {
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    let rt = crate::cli::bus_arg::runtime()?;
+    std::thread::Builder::new().name("bench-watcher".into()).spawn(move || {
+        crate::cli::realtime::leave();
+        rt.block_on(async move {
+            let mut watcher = port;
+            let t0 = Instant::now();
+            let mut timeline: Timeline = Vec::with_capacity(capacity);
+            let mut sync_sent = Vec::new();
+            let is_sync =
+                |t: &bus::Tapped| t.direction == bus::Direction::Tx && t.canopen().is_some_and(|f| f.raw_id() == 0x080);
+            loop {
+                tokio::select! {
+                    r = tokio::time::timeout_at(t0 + window, watcher.recv()) => match r {
+                        Ok(Ok(f)) => timeline.push((Instant::now(), f)),
+                        _ => break,
+                    },
+                    // Drained as it comes, so the tap holds no backlog (and no memory).
+                    Some(t) = sent.recv() => if is_sync(&t) {
+                        sync_sent.push(t.wall);
+                    },
+                }
+            }
+            while let Ok(t) = sent.try_recv() {
+                if is_sync(&t) {
+                    sync_sent.push(t.wall);
+                }
+            }
+            let cpu = crate::sim::runner::cpu_time(nix::sys::resource::UsageWho::RUSAGE_THREAD).unwrap_or_default();
+            let _ = tx.send(Watched { timeline, sync_sent, cpu });
+        });
+    })?;
+    Ok(rx)
 }
 
 /// The resident set (VmRSS) in MB, from /proc/self/status.
@@ -164,12 +212,14 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
     let host = config.control.strategy == Strategy::HostCascade;
     let config = Arc::new(config);
     let od = load_od(&config)?;
-    daemon_runtime()?.block_on(async {
+    daemon_runtime(config.supervision.realtime)?.block_on(async {
         let membus = MemoryBus::new();
         let nodes: Vec<_> = config.drives.iter().map(|d| d.node_id).collect();
-        // The drives on the same runtime: measured, a thread of their own lost more
-        // TPDOs (43 against 16 in 10 s at 1 kHz) and cost more CPU on two cores.
-        let (_sims, _t) = crate::sim::runner::spawn(BusPort::Memory(membus.port()), &config, Arc::clone(&od), &nodes);
+        // The drives on a thread of their own (as `--bus mem` and `demo` run them), so
+        // their CPU time is told apart from the daemon's.
+        let sims = crate::sim::runner::spawn_thread(BusPort::Memory(membus.port()), &config, Arc::clone(&od), &nodes)
+            .context("starting the simulated drives' thread")?;
+        crate::cli::realtime::apply(config.supervision.realtime)?;
         let (h, _d) = bus::spawn_precise(BusPort::Memory(membus.port()), sdo_config(&config));
         let opts = StartOptions { commission: true, record: None, stop: None, wait_for_reset: false };
         let driver = h.clone();
@@ -180,52 +230,46 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
             sup.request(Request::Setpoint(vec![0.0; nodes.len()])).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
-        let mut watcher = membus.port();
         // The driver's own record of when it put each SYNC on the bus (its tap, stamped
         // right after the send), beside what the watcher saw arrive.
-        let mut sent = driver.tap()?;
+        let sent = driver.tap()?;
         let window = Duration::from_secs_f64(args.seconds);
         let cpu0 = cpu_time();
+        let sim_cpu0 = sims.cpu_time().await;
         let t0 = Instant::now();
-        let mut timeline: Timeline = Vec::with_capacity((args.seconds * 1e6 / args.sync_us as f64) as usize * 12);
-        let mut sync_sent = Vec::new();
-        let is_sync = |t: &bus::Tapped| t.direction == bus::Direction::Tx && t.canopen().is_some_and(|f| f.raw_id() == 0x080);
-        loop {
-            tokio::select! {
-                r = tokio::time::timeout_at(t0 + window, watcher.recv()) => match r {
-                    Ok(Ok(f)) => timeline.push((Instant::now(), f)),
-                    _ => break,
-                },
-                // Drained as it comes, so the tap holds no backlog (and no memory).
-                Some(t) = sent.recv() => if is_sync(&t) {
-                    sync_sent.push(t.wall);
-                },
-            }
-        }
+        let capacity = (args.seconds * 1e6 / args.sync_us as f64) as usize * 12;
+        let watched = watch_on_own_thread(membus.port(), sent, window, capacity)?;
+        let Watched { timeline, sync_sent, cpu: watcher_cpu } =
+            watched.await.context("the watcher's thread ended without its figures")?;
         let wall = t0.elapsed();
-        while let Ok(t) = sent.try_recv() {
-            if is_sync(&t) {
-                sync_sent.push(t.wall);
-            }
-        }
         let mut periods: Vec<f64> = sync_sent
             .windows(2)
             .filter_map(|w| w[1].duration_since(w[0]).ok())
             .map(|d| d.as_secs_f64() * 1e6)
             .collect();
         let nominal = config.network.sync_period.as_secs_f64() * 1e6;
+        // SYNCs sent less than half a period after the one before (a burst): the
+        // producer is to send none.
+        let sent_close = periods.iter().filter(|p| **p < nominal / 2.0).count();
         let mut deviations: Vec<f64> = periods.iter().map(|p| (p - nominal).abs()).collect();
         periods.sort_by(f64::total_cmp);
         deviations.sort_by(f64::total_cmp);
         let cpu = cpu_time().saturating_sub(cpu0);
+        let sim_cpu = match (sims.cpu_time().await, sim_cpu0) {
+            (Some(b), Some(a)) => b.saturating_sub(a),
+            _ => anyhow::bail!("the simulated drives' thread did not report its CPU time"),
+        };
         let rss = rss_mb();
         let status = sup.status();
         sup.shutdown().await;
         let ids: Vec<u8> = nodes.iter().map(|n| n.get()).collect();
         let f = figures(&timeline, &ids, config.network.sync_period, host);
-        let cpu_percent = cpu.as_secs_f64() / wall.as_secs_f64() * 100.0;
+        let percent = |d: Duration| d.as_secs_f64() / wall.as_secs_f64() * 100.0;
+        let (cpu_percent, sim_cpu_percent, watcher_cpu_percent) = (percent(cpu), percent(sim_cpu), percent(watcher_cpu));
+        // The daemon's share: the process less the drives' and the watcher's threads.
+        let daemon_cpu_percent = (cpu_percent - sim_cpu_percent - watcher_cpu_percent).max(0.0);
         println!(
-            "{} drive(s), SYNC every {} us, {}, {:.1} s watched: {} cycles; SYNC period min {:.0} us, p50 {:.0} us, p99 {:.0} us, max {:.0} us; TPDOs lost {}, RPDOs late {}; CPU {:.1} % of one core; RSS {:.1} MB; mode {}",
+            "{} drive(s), SYNC every {} us, {}, {:.1} s watched: {} cycles; SYNC period min {:.0} us, p50 {:.0} us, p99 {:.0} us, max {:.0} us; TPDOs lost {}, RPDOs late {}; CPU of one core: daemon {:.1} %, simulated drives {:.1} %; RSS {:.1} MB; mode {}",
             nodes.len(),
             args.sync_us,
             if host { "host_cascade" } else { "drive_position" },
@@ -237,7 +281,8 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
             f.sync_period_max_us,
             f.tpdo_lost,
             f.rpdo_late,
-            cpu_percent,
+            daemon_cpu_percent,
+            sim_cpu_percent,
             rss.unwrap_or(f64::NAN),
             status.mode
         );
@@ -249,6 +294,7 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
                 "sync_period_max_us": f.sync_period_max_us,
                 "sync_period_min_us": f.sync_period_min_us,
                 "sent_sync_period_min_us": periods.first().copied(),
+                "sent_sync_under_half_period": sent_close,
                 "sync_deviation_p99_us": f.sync_deviation_p99_us,
                 "sent_sync_period_p50_us": percentile(&periods, 50.0),
                 "sent_sync_period_p99_us": percentile(&periods, 99.0),
@@ -257,6 +303,9 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
                 "tpdo_lost": f.tpdo_lost,
                 "rpdo_late": f.rpdo_late,
                 "cpu_percent": cpu_percent,
+                "daemon_cpu_percent": daemon_cpu_percent,
+                "sim_cpu_percent": sim_cpu_percent,
+                "watcher_cpu_percent": watcher_cpu_percent,
                 "rss_mb": rss,
                 "cycles": f.cycles,
                 "strategy": if host { "host_cascade" } else { "drive_position" },
