@@ -102,7 +102,7 @@ else
     # vng's output is piped through cat: QEMU reopens its descriptors, which corrupts a
     # redirected file. The guest writes its results under --rwdir.
     PATH=$venv/bin:$PATH timeout 1500 vng $kvm --force-9p --cpus 2 --memory 2G --run "$kernel" --user root \
-        --rwdir "$out" --exec "MORPHD_PYTHON=$MORPHD_PYTHON MORPHD_LANE_FILTER=${MORPHD_LANE_FILTER:-} bash $root/scripts/vcan-guest.sh $test_bin $out" | cat
+        --rwdir "$out" --exec "MORPHD_PYTHON=$MORPHD_PYTHON MORPHD_LANE_FILTER='${MORPHD_LANE_FILTER:-}' bash $root/scripts/vcan-guest.sh $test_bin $out" | cat
     vng_status=${PIPESTATUS[0]}
     set -e
     status=$(cat "$out/status" 2>/dev/null || echo "$vng_status")
@@ -110,5 +110,6 @@ else
 fi
 # The lane's benchmark (not a pass/fail figure): morphd's SDO rate against python-canopen's.
 [ -f "$out/sdo-bench.txt" ] && say "benchmark: $(cat "$out/sdo-bench.txt")"
+[ -f "$out/stop-trials.txt" ] && say "E-stop trials: $(cat "$out/stop-trials.txt")"
 say "finished in $(( $(date +%s) - t0 )) s with status $status"
 exit "$status"

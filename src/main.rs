@@ -5,16 +5,26 @@ use std::process::ExitCode;
 use clap::Parser;
 
 /// The log: MORPHD_LOG, else RUST_LOG, else `info`; text or JSON lines on stderr.
-fn init_log(format: morphd::cli::LogFormat) {
+///
+/// Written by a thread of its own (`tracing_appender::non_blocking`): a reader that stalls
+/// (a full pipe, a paused terminal, a stuck journal) must never stall the daemon's thread
+/// and with it the SYNC, the heartbeat and the E-stop. Lines beyond the buffer (128 Ki
+/// lines) are dropped rather than waited for. The guard flushes the rest when dropped.
+fn init_log(format: morphd::cli::LogFormat) -> tracing_appender::non_blocking::WorkerGuard {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_env("MORPHD_LOG")
         .or_else(|_| EnvFilter::try_from_default_env())
         .unwrap_or_else(|_| EnvFilter::new("info"));
-    let log = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
+        .lossy(true)
+        .thread_name("morphd-log")
+        .finish(std::io::stderr());
+    let log = tracing_subscriber::fmt().with_env_filter(filter).with_writer(writer);
     match format {
         morphd::cli::LogFormat::Json => log.json().with_current_span(false).init(),
         morphd::cli::LogFormat::Text => log.with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())).init(),
     }
+    guard
 }
 
 fn main() -> ExitCode {
@@ -23,7 +33,7 @@ fn main() -> ExitCode {
     // process: the recorder then stops at a line boundary and supervision goes on.
     // SAFETY: setting a signal's disposition, before any thread starts.
     unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
-    init_log(cli.log_format);
+    let log = init_log(cli.log_format);
     if cli.command.prints_a_stream() {
         // `morphd monitor | head`, `morphd gains | head -3`: a reader that has gone ends
         // the tool quietly, as every Unix filter (Rust ignores SIGPIPE, so println! would
@@ -32,7 +42,10 @@ fn main() -> ExitCode {
         // SAFETY: setting a signal's disposition to its default, before any thread starts.
         unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     }
-    match morphd::cli::run(cli) {
+    let result = morphd::cli::run(cli);
+    // Every log line out before the final word.
+    drop(log);
+    match result {
         Ok(code) => code,
         Err(e) => {
             // Our error messages usually carry their cause's text already: print a cause

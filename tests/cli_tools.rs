@@ -90,6 +90,9 @@ fn bench_sdo_prints_json_last() {
     let last = out(&o).lines().last().unwrap().to_string();
     let v: serde_json::Value = serde_json::from_str(&last).unwrap();
     assert!(v["round_trips_per_s"].as_f64().unwrap() > 0.0);
+    // The client's CPU per round trip: some, and less than the wall-clock time of one.
+    let cpu = v["cpu_us_per_round_trip"].as_f64().unwrap();
+    assert!(cpu > 0.0 && cpu < 1e6 / v["round_trips_per_s"].as_f64().unwrap() * 2.0, "{v}");
 }
 
 fn last_json(o: &Output) -> serde_json::Value {

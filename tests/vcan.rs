@@ -4,11 +4,15 @@
 //! VM). Run with `--test-threads=1`: the tests share the interfaces.
 #![cfg(feature = "vcan")]
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
+#[path = "common/stop_trials.rs"]
+mod stop_trials;
+
+use stop_trials::http;
+
+use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn iface() -> String {
     std::env::var("MORPHD_VCAN").unwrap_or_else(|_| "vcan0".into())
@@ -74,8 +78,17 @@ fn spawn(program: &str, args: &[&str], dir: &Path) -> Proc {
     Proc(child.unwrap_or_else(|e| panic!("starting {program}: {e}")))
 }
 
+/// Reads a child's stderr to its end on a thread of its own: a pipe nobody reads fills
+/// (64 KiB) and then blocks the child's next log line, and with it the child.
+fn drain_stderr(p: &mut Proc) {
+    if let Some(mut e) = p.0.stderr.take() {
+        std::thread::spawn(move || std::io::copy(&mut e, &mut std::io::sink()));
+    }
+}
+
 fn sim(nodes: &str, dir: &Path) -> Proc {
-    let p = spawn_morphd(&["sim", "--bus", &iface(), "--nodes", nodes], dir);
+    let mut p = spawn_morphd(&["sim", "--bus", &iface(), "--nodes", nodes], dir);
+    drain_stderr(&mut p);
     std::thread::sleep(Duration::from_millis(500));
     p
 }
@@ -89,25 +102,13 @@ fn signal(p: &Proc, sig: &str) {
     assert!(status.success());
 }
 
-/// A minimal HTTP/1.1 client for the control API (loopback only).
-fn http(addr: &str, method: &str, path: &str, body: Option<&str>) -> (u16, serde_json::Value) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
-    let body = body.unwrap_or("");
-    write!(s, "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len()).unwrap();
-    let mut reply = String::new();
-    s.read_to_string(&mut reply).unwrap();
-    let code: u16 = reply.split_whitespace().nth(1).unwrap().parse().unwrap();
-    let json = reply.split_once("\r\n\r\n").map(|(_, b)| b).unwrap_or("");
-    (code, serde_json::from_str(json).unwrap_or(serde_json::Value::Null))
-}
-
 /// Starts `morphd run` on the lane's interface; returns it and its API address.
 fn start_run(extra: &[&str], dir: &Path) -> (Proc, String) {
     let bus = iface();
     let mut args = vec!["run", "--bus", bus.as_str(), "--listen", "127.0.0.1:0"];
     args.extend_from_slice(extra);
     let mut run = spawn_morphd(&args, dir);
+    drain_stderr(&mut run);
     let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
     let addr = loop {
         let line = lines.next().expect("run printed its API address").unwrap();
@@ -136,15 +137,7 @@ fn flight_case_19_converges(addr: &str) {
 }
 
 fn wait_json(addr: &str, secs: u64, cond: impl Fn(&serde_json::Value) -> bool) -> serde_json::Value {
-    let t0 = Instant::now();
-    loop {
-        let (_, s) = http(addr, "GET", "/api/status", None);
-        if cond(&s) {
-            return s;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(secs), "not reached in {secs} s: {s}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    stop_trials::wait_status(addr, secs, "the awaited status", cond)
 }
 
 #[test]
@@ -456,11 +449,13 @@ fn sdo_round_trips_morphd_against_python_canopen() {
         .unwrap();
     assert!(o.status.success(), "{}", text(&o.stderr));
     let ours = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
+    let ours_cpu = last_json(&o.stdout)["cpu_us_per_round_trip"].as_f64().unwrap();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let o =
         Command::new(&python).arg(root.join("tests/peer/sdo_rate.py")).args([&iface(), "1", count]).output().unwrap();
     assert!(o.status.success(), "{}", text(&o.stderr));
     let theirs = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
+    let theirs_cpu = last_json(&o.stdout)["cpu_us_per_round_trip"].as_f64().unwrap();
     // Where the time goes: morphd's client against python-canopen's own server (node 9).
     let mut server =
         spawn(&python, &[root.join("tests/peer/sdo_server.py").to_str().unwrap(), &iface(), "9", "120"], dir.path());
@@ -479,7 +474,7 @@ fn sdo_round_trips_morphd_against_python_canopen() {
     let python_vs_python_server = last_json(&o.stdout)["round_trips_per_s"].as_f64().unwrap();
     drop(server);
     let line = format!(
-        "SDO expedited reads of 0x1000, {count} each, same simulated drive: morphd bench sdo {ours:.0}/s, python-canopen sdo.upload {theirs:.0}/s, ratio {:.1} (goal 10); against python-canopen's own server: morphd {ours_vs_python_server:.0}/s, python-canopen {python_vs_python_server:.0}/s",
+        "SDO expedited reads of 0x1000, {count} each, same simulated drive: morphd bench sdo {ours:.0}/s, python-canopen sdo.upload {theirs:.0}/s, ratio {:.1} (goal 10); client CPU per round trip: morphd {ours_cpu:.1} us, python-canopen {theirs_cpu:.1} us; against python-canopen's own server: morphd {ours_vs_python_server:.0}/s, python-canopen {python_vs_python_server:.0}/s",
         ours / theirs
     );
     eprintln!("{line}");
@@ -487,4 +482,87 @@ fn sdo_round_trips_morphd_against_python_canopen() {
         std::fs::write(Path::new(&out).join("sdo-bench.txt"), format!("{line}\n")).unwrap();
     }
     assert!(ours > 0.0 && theirs > 0.0);
+}
+
+/// E-stops during a reset and a homing of `morphd run` over SocketCAN, the drives in
+/// another process: 30 of 30 leave every drive disabled (the same trials as
+/// tests/stop_trials.rs against the demo).
+#[test]
+fn an_estop_during_a_reset_or_a_homing_over_socketcan_leaves_every_drive_disabled_30_of_30() {
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = sim("1,2,3,4", dir.path());
+    let (_run, addr) = start_run(&[], dir.path());
+    wait_json(&addr, 60, stop_trials::all_enabled);
+    let mut lines = Vec::new();
+    for p in [&stop_trials::RESET, &stop_trials::HOMING] {
+        let o = stop_trials::estop_during(&addr, p, 30);
+        lines.push(format!(
+            "{}: {} of {} left every drive disabled, {} cut it short (alone it took {:.0} ms)",
+            p.name,
+            o.trials,
+            o.trials,
+            o.cut_short,
+            o.duration.as_secs_f64() * 1e3
+        ));
+        assert_eq!(o.trials, 30);
+        assert!(o.cut_short > 0, "{}: no E-stop came during the procedure ({o:?})", p.name);
+    }
+    if let Ok(out) = std::env::var("MORPHD_LANE_OUT") {
+        std::fs::write(Path::new(&out).join("stop-trials.txt"), format!("{}\n", lines.join("; "))).unwrap();
+    }
+}
+
+fn foreign_master(args: &[&str]) {
+    let python = std::env::var("MORPHD_PYTHON").expect("MORPHD_PYTHON (scripts/vcan-test.sh makes one)");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let o = Command::new(python)
+        .arg(root.join("tests/peer/foreign_master.py"))
+        .args([&iface(), root.join("od/epos2.eds").to_str().unwrap()])
+        .args(args)
+        .output()
+        .unwrap();
+    println!("{}", text(&o.stdout));
+    assert!(o.status.success(), "{}\n{}", text(&o.stdout), text(&o.stderr));
+}
+
+fn drive(s: &serde_json::Value, node: u64) -> &serde_json::Value {
+    s["drives"].as_array().unwrap().iter().find(|d| d["node"] == node).unwrap()
+}
+
+/// python-canopen as another master: it moves node 2 away from its target over SDO while
+/// morphd holds it still, then, during the E-stop that followed, enables node 3. Each is
+/// a fault with that cause, and the drive is stopped again.
+#[test]
+fn a_drive_moved_or_enabled_by_python_canopen_behind_morphd_is_stopped_and_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = sim("1,2,3,4", dir.path());
+    let (_run, addr) = start_run(&[], dir.path());
+    wait_json(&addr, 60, stop_trials::all_enabled);
+    assert_eq!(http(&addr, "POST", "/api/setpoint", Some(r#"{"dy_mm": [0.5, 0.5, 0.5, 0.5]}"#)).0, 200);
+    wait_json(&addr, 60, |s| {
+        s["drives"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|d| d["target_reached"] == true && d["target_mm"].as_f64().is_some_and(|t| (t - 0.5).abs() < 0.1))
+    });
+    // About 0.5 mm more (the lane's drives: 4,096 counts per mm), well inside the
+    // drive's own software limits (20,000 counts was refused by the drive: EMCY 0xFF09).
+    foreign_master(&["2", "move", "2000"]);
+    let s = wait_json(&addr, 60, |s| {
+        drive(s, 2)["fault"].as_str().is_some_and(|f| f.contains("without morphd's command")) && s["mode"] == "estop"
+    });
+    println!("moved: {}", drive(&s, 2));
+    wait_json(&addr, 60, stop_trials::all_disabled);
+    // During that E-stop, another master enables node 3.
+    foreign_master(&["3", "enable"]);
+    let s = wait_json(&addr, 60, |s| {
+        drive(s, 3)["fault"].as_str().is_some_and(|f| f.contains("during a stop without morphd's command"))
+            || s["log"].as_array().unwrap().iter().any(|l| {
+                l.as_str().is_some_and(|l| l.contains("node 3") && l.contains("during a stop without morphd's command"))
+            })
+    });
+    println!("enabled: {}", drive(&s, 3));
+    // And it is stopped again.
+    wait_json(&addr, 60, stop_trials::all_disabled);
 }

@@ -97,6 +97,9 @@ pub struct Status {
     pub t_s: f64,
     pub mode: Mode,
     pub flight_case: Option<u32>,
+    /// The procedure running on the drives, if any: `homing`, `reset`,
+    /// `recommissioning`, `rereferencing` (an E-stop cancels it).
+    pub job: Option<&'static str>,
     pub bus: BusStatus,
     pub counters: Counters,
     pub drives: Vec<DriveStatus>,

@@ -2,7 +2,8 @@
 
 Usage: sdo_rate.py IFACE NODE COUNT
 Reads 0x1000:00 COUNT times (after one warm-up read) with node.sdo.upload and prints one
-JSON line: {"round_trips_per_s": X}.
+JSON line: {"round_trips_per_s": X, "cpu_us_per_round_trip": Y} (Y: the process's CPU
+time, all its threads, as `morphd bench sdo` counts its own).
 """
 import json
 import sys
@@ -20,11 +21,11 @@ def main():
         net.add_node(node)
         node.sdo.RESPONSE_TIMEOUT = 2.0
         node.sdo.upload(0x1000, 0)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(count):
             node.sdo.upload(0x1000, 0)
-        dt = time.perf_counter() - t0
-        print(json.dumps({"round_trips_per_s": count / dt}))
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(json.dumps({"round_trips_per_s": count / dt, "cpu_us_per_round_trip": cpu * 1e6 / count}))
     finally:
         net.disconnect()
 

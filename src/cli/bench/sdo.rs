@@ -1,4 +1,5 @@
-//! `morphd bench sdo`: SDO round trips per second to one drive.
+//! `morphd bench sdo`: SDO round trips per second to one drive, and the client's CPU time
+//! per round trip (the process's, less the simulated drive's thread on `--bus mem`).
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -22,6 +23,11 @@ pub struct SdoArgs {
     count: u32,
 }
 
+/// The process's CPU time so far (user + system).
+fn process_cpu() -> std::time::Duration {
+    crate::sim::runner::cpu_time(nix::sys::resource::UsageWho::RUSAGE_SELF).unwrap_or_default()
+}
+
 pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {
     let SdoArgs { config, bus, node, count } = args;
     let config = config.load()?;
@@ -32,14 +38,27 @@ pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {
         let (h, _task) = crate::bus::spawn_precise(opened.port, sdo);
         let at = crate::od::objects::DEVICE_TYPE;
         h.upload(*node, at).await?; // warm-up; also fails fast when the node is absent
+        let sims_cpu = || async {
+            match &opened.sims {
+                Some(s) => s.cpu_time().await.unwrap_or_default(),
+                None => std::time::Duration::ZERO,
+            }
+        };
+        let (cpu0, sims0) = (process_cpu(), sims_cpu().await);
         let t0 = Instant::now();
         for _ in 0..*count {
             h.upload(*node, at).await?;
         }
         let secs = t0.elapsed().as_secs_f64();
+        // The client's CPU: the process's, less the simulated drive's thread on `mem`.
+        let cpu = process_cpu().saturating_sub(cpu0).saturating_sub(sims_cpu().await.saturating_sub(sims0));
         let rate = f64::from(*count) / secs;
-        println!("{count} SDO round trips to node {node} on {} in {secs:.3} s", opened.name);
-        println!("{}", serde_json::json!({ "round_trips_per_s": rate }));
+        let cpu_us = cpu.as_secs_f64() * 1e6 / f64::from(*count);
+        println!(
+            "{count} SDO round trips to node {node} on {} in {secs:.3} s ({rate:.0}/s); the client's CPU {cpu_us:.1} us per round trip",
+            opened.name
+        );
+        println!("{}", serde_json::json!({ "round_trips_per_s": rate, "cpu_us_per_round_trip": cpu_us }));
         Ok(ExitCode::SUCCESS)
     })
 }

@@ -71,7 +71,7 @@ impl Core {
 
     /// A fault with this cause, and a quick stop again on the drive, even if another
     /// fault already stands (then this one is logged beside it).
-    fn foreign(&mut self, i: usize, text: String) {
+    pub(super) fn foreign(&mut self, i: usize, text: String) {
         let node = self.drives[i].node;
         if self.drives[i].fault.is_none() {
             self.fault(node, text.clone());

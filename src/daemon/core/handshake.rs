@@ -40,6 +40,10 @@ pub enum Step {
     Nothing,
     /// The drive acknowledged (or shows a stale acknowledge): send it bit 4 low.
     Lower,
+    /// The drive, idle with bit 12 seen low since morphd's last set-point, shows it high:
+    /// it took a set-point morphd did not send (another master, a spoofed RPDO). Send it
+    /// bit 4 low, as for `Lower`, and report it.
+    Foreign,
 }
 
 /// A drive late in the handshake.
@@ -59,13 +63,22 @@ pub struct Handshake {
     acked: Vec<bool>,
     /// Per drive: left out of set-points (quick-stopped alone, until a reset).
     excluded: Vec<bool>,
+    /// Per drive: idle after its own acknowledge went low, so a rise of bit 12 now can
+    /// only be someone else's set-point (false after a reset: the drive's bit 12 may
+    /// still show what a procedure left).
+    settled: Vec<bool>,
 }
 
 impl Handshake {
     /// Every drive idle: after an enable by SDO (applied at once, bit 4 low) nothing is in
     /// flight.
     pub fn new(drives: usize) -> Handshake {
-        Handshake { phases: vec![Phase::Idle; drives], acked: vec![false; drives], excluded: vec![false; drives] }
+        Handshake {
+            phases: vec![Phase::Idle; drives],
+            acked: vec![false; drives],
+            excluded: vec![false; drives],
+            settled: vec![false; drives],
+        }
     }
 
     /// Leaves drive `index` out of set-points (`true`) or takes it back: an excluded
@@ -75,6 +88,7 @@ impl Handshake {
         self.excluded[index] = excluded;
         self.phases[index] = Phase::Idle;
         self.acked[index] = false;
+        self.settled[index] = false;
     }
 
     pub fn excluded(&self, index: usize) -> bool {
@@ -85,6 +99,7 @@ impl Handshake {
     pub fn reset(&mut self) {
         self.phases.iter_mut().for_each(|p| *p = Phase::Idle);
         self.acked.iter_mut().for_each(|a| *a = false);
+        self.settled.iter_mut().for_each(|s| *s = false);
     }
 
     pub fn phase(&self, index: usize) -> Phase {
@@ -124,14 +139,16 @@ impl Handshake {
                 *p = Phase::Lowered { since: now, reported: false };
                 Step::Lower
             }
-            // An acknowledge nobody waits for (left over from before a procedure, or a
-            // set-point of someone else): bit 4 goes low so the next set-point is an edge.
+            // An acknowledge nobody waits for: bit 4 goes low so the next set-point is an
+            // edge. Left over from before a procedure, or, once the drive had settled,
+            // a set-point of someone else.
             (Phase::Idle, true) => {
                 *p = Phase::Lowered { since: now, reported: false };
-                Step::Lower
+                if std::mem::take(&mut self.settled[index]) { Step::Foreign } else { Step::Lower }
             }
             (Phase::Lowered { .. }, false) => {
                 *p = Phase::Idle;
+                self.settled[index] = true;
                 Step::Nothing
             }
             _ => Step::Nothing,
@@ -161,6 +178,28 @@ impl Handshake {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_acknowledge_rising_on_a_settled_drive_is_someone_elses_set_point() {
+        let ms = |n: u64| Instant::now() + Duration::from_millis(n);
+        let mut h = Handshake::new(1);
+        // After a reset, a high bit 12 is what a procedure left: lowered, not reported.
+        assert_eq!(h.observe(0, true, ms(0)), Step::Lower);
+        assert_eq!(h.observe(0, false, ms(10)), Step::Nothing);
+        // morphd's own set-point: raised, acknowledged, lowered, settled.
+        h.raise(ms(20));
+        assert_eq!(h.observe(0, false, ms(25)), Step::Nothing);
+        assert_eq!(h.observe(0, true, ms(30)), Step::Lower);
+        assert_eq!(h.observe(0, true, ms(35)), Step::Nothing);
+        assert_eq!(h.observe(0, false, ms(40)), Step::Nothing);
+        // Now bit 12 rises with morphd's bit 4 low: another master's set-point, once.
+        assert_eq!(h.observe(0, true, ms(50)), Step::Foreign);
+        assert_eq!(h.observe(0, true, ms(60)), Step::Nothing);
+        assert_eq!(h.observe(0, false, ms(70)), Step::Nothing);
+        // A reset (an enable, a homing) forgets it: the next high bit 12 is left over.
+        h.reset();
+        assert_eq!(h.observe(0, true, ms(80)), Step::Lower);
+    }
 
     #[test]
     fn a_stale_low_changes_nothing_and_each_phase_needs_its_own_edge() {

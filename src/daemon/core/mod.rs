@@ -65,6 +65,16 @@ impl Job {
             Job::Rereference(_) => "re-referencing",
         }
     }
+
+    /// Its name in the status (`Status::job`).
+    fn code(&self) -> &'static str {
+        match self {
+            Job::Homing(_) => "homing",
+            Job::Reset { .. } => "reset",
+            Job::Recommission(_) => "recommissioning",
+            Job::Rereference(_) => "rereferencing",
+        }
+    }
 }
 
 /// How a job ended.
@@ -252,6 +262,7 @@ impl Core {
             t_s: self.t_s(self.now),
             mode: self.mode,
             flight_case: self.flight_case,
+            job: self.job.as_ref().map(Job::code),
             bus: self.bus.clone(),
             counters: self.counters.clone(),
             drives: self

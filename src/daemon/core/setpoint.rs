@@ -77,10 +77,17 @@ impl Core {
         if self.host() {
             return;
         }
-        if self.handshake.observe(i, statusword & sw::BIT12 != 0, now) == Step::Lower {
+        let step = self.handshake.observe(i, statusword & sw::BIT12 != 0, now);
+        if step != Step::Nothing {
             let node = self.drives[i].node;
             let frames = self.rpdo_frames(cw::ENABLE_OPERATION_CMD | cw::CHANGE_IMMEDIATELY, &self.sent, Some(&[node]));
             self.actions.push_back(Action::Send(frames));
+        }
+        if step == Step::Foreign && self.supervising() && self.job.is_none() {
+            self.foreign(
+                i,
+                "took a set-point without morphd's command (set-point acknowledge rose while morphd's bit 4 was low: another master or a spoofed RPDO)".into(),
+            );
         }
         if self.handshake.ready()
             && let Some(targets) = self.pending.take()
