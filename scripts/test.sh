@@ -3,7 +3,7 @@
 # vcan lane (scripts/vcan-test.sh) and the operator page in headless Chromium
 # (scripts/page-test.sh). Usage: scripts/test.sh   (from any folder)
 # MORPHD_SKIP_VCAN=1 skips the lane, MORPHD_SKIP_PAGE=1 the page test (each says so);
-# CI always runs both.
+# CI always runs both. MORPHD_WORLD_SEEDS (default 300) sets the release world run's seeds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,8 +20,16 @@ fi
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 status=0
-echo "== unit and in-process tests"
-cargo test --locked --lib --bins --tests 2>&1 | tee "$log" || status=$?
+echo "== unit and in-process tests (the world: 24 seeds here, with debug assertions)"
+MORPHD_WORLD_SEEDS=${MORPHD_WORLD_SEEDS_DEBUG:-24} cargo test --locked --lib --bins --tests 2>&1 | tee "$log" || status=$?
+
+if [ "$status" = 0 ]; then
+    # The world's seeds in an optimised build (the lane builds the same release profile
+    # with the same feature, so this costs one more test crate): 300 seeds in about 40 s
+    # on 2 cores, where a debug build runs 120 in 70-110 s.
+    echo "== the world, ${MORPHD_WORLD_SEEDS:-300} seeds (release build)"
+    MORPHD_WORLD_SEEDS=${MORPHD_WORLD_SEEDS:-300} cargo test --locked --release --features vcan --test world 2>&1 | tee -a "$log" || status=$?
+fi
 
 if [ "$status" = 0 ]; then
     if [ "${MORPHD_SKIP_VCAN:-0}" = 1 ] && [ "${CI:-}" != true ]; then

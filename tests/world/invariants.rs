@@ -49,6 +49,10 @@ struct Obligation {
     at: Instant,
     targets: Vec<f64>,
     deadline: Instant,
+    /// The drives' targets already were these when it was accepted (two flight cases
+    /// with the same displacements): matching them says nothing about the set-points
+    /// before it, so it is taken only once it is the oldest waiting.
+    held: bool,
 }
 
 pub struct Checker {
@@ -66,6 +70,10 @@ pub struct Checker {
     open: Vec<Obligation>,
     /// The core's superseded count, as last seen.
     superseded: u64,
+    /// Set-points counted as reported when a fault, an E-stop or a job stood, that the
+    /// core may still replace later (a fault on one drive with `quick_stop_faulty` leaves
+    /// the others taking set-points): each such replacement is one of these.
+    reported_waiting: u64,
     /// E-stops answered `Done`: (drive, deadline) for every drive that must leave
     /// operation enabled.
     stops_due: Vec<(usize, Instant, bool)>,
@@ -93,6 +101,7 @@ impl Checker {
             stop_sent: vec![false; n],
             open: Vec::new(),
             superseded: w.core.status().counters.setpoints_superseded,
+            reported_waiting: 0,
             stops_due: Vec::new(),
             foreign_due: Vec::new(),
             prev_state: w.sims.iter().map(|s| s.snapshot().state).collect(),
@@ -244,7 +253,9 @@ impl Checker {
     fn accepted(&mut self, w: &World, at: Instant, targets: Vec<f64>) {
         self.stats.setpoints_accepted += 1;
         let deadline = at + 2 * self.ack_budget + Duration::from_millis(100);
-        self.open.push(Obligation { at, targets, deadline: deadline.max(w.now) });
+        let half_count = 0.6 * self.mm_per_count;
+        let held = w.sims.iter().zip(&targets).all(|(s, t)| (s.snapshot().target_mm - t).abs() < half_count);
+        self.open.push(Obligation { at, targets, deadline: deadline.max(w.now), held });
     }
 
     /// Set-points accepted and not yet taken, in order: each is taken by every drive, or
@@ -258,6 +269,8 @@ impl Checker {
                 let k = self.open.len() - 2;
                 self.open.remove(k);
                 self.stats.setpoints_reported += 1;
+            } else if self.reported_waiting > 0 {
+                self.reported_waiting -= 1;
             } else {
                 self.fail(w, "the core counts a set-point superseded that was not waiting".into());
             }
@@ -271,13 +284,15 @@ impl Checker {
             || status.drives.iter().any(|d| d.fault.is_some());
         if reported {
             self.stats.setpoints_reported += self.open.len() as u64;
+            self.reported_waiting += self.open.len() as u64;
             self.open.clear();
             return;
         }
         let half_count = 0.6 * self.mm_per_count;
         let targets: Vec<f64> = w.sims.iter().map(|s| s.snapshot().target_mm).collect();
         let matches = |ob: &Obligation| targets.iter().zip(&ob.targets).all(|(s, t)| (s - t).abs() < half_count);
-        if let Some(k) = self.open.iter().rposition(matches) {
+        let taken = self.open.iter().enumerate().rev().find(|(k, ob)| matches(ob) && (!ob.held || *k == 0));
+        if let Some(k) = taken.map(|(k, _)| k) {
             let foreign = w.foreign_touch.iter().flatten().any(|t| w.now.duration_since(*t) < AFTERMATH * 2);
             if k > 0 && foreign {
                 // Another master's controlword leaves a stale set-point acknowledge that

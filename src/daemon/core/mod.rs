@@ -800,6 +800,11 @@ impl Core {
             Request::Mode(Mode::Estop) => Err(Refusal::EstopIsNotAMode),
             Request::Mode(Mode::Homing) => {
                 self.mode = Mode::Homing;
+                // A set-point still waiting for the handshake is of the old zero: sent
+                // after the homing it would move the drives to it in the new frame.
+                if let Some(targets) = self.pending.take() {
+                    self.log(format!("set-point {targets:?} mm dropped by the homing before the drives took it"));
+                }
                 self.start(Job::Homing(self.all_nodes()));
                 Ok(Admitted::Started)
             }

@@ -307,6 +307,29 @@ fn a_set_point_that_comes_during_a_handshake_waits_for_bit_12_low_and_the_latest
 }
 
 #[test]
+fn a_set_point_waiting_when_a_homing_starts_is_dropped_and_said_never_sent_after_it() {
+    let mut d = Drives402::new(bench());
+    d.sync();
+    d.request(Request::Setpoint(vec![0.5; 4])).unwrap();
+    d.sync();
+    d.b.t += Duration::from_millis(10);
+    // Waits: bit 4 is still high for 0.5 mm.
+    d.request(Request::Setpoint(vec![0.6; 4])).unwrap();
+    assert_eq!(d.request(Request::Mode(Mode::Homing)), Ok(Admitted::Started));
+    assert!(d.b.core.status().log.iter().any(|l| l.contains("[0.6, 0.6, 0.6, 0.6] mm dropped by the homing")));
+    d.b.core.handle_job_done(Ok(()), d.b.t).unwrap();
+    for _ in 0..6 {
+        d.sync();
+    }
+    let six = d.counts(0.6);
+    assert!(
+        d.taken.iter().all(|t| !t.contains(&six)),
+        "0.6 mm of the old zero went out after the homing: {:?}",
+        d.taken
+    );
+}
+
+#[test]
 fn a_drive_that_keeps_bit_12_high_or_never_raises_it_is_a_fault_and_nothing_else_goes_to_it() {
     for keeps in [true, false] {
         let mut d = Drives402::new(bench_with(|c| c.control.setpoint_ack_timeout = Duration::from_millis(100)));
