@@ -7,9 +7,14 @@ enable: CiA 402 shutdown, switch on, enable operation (0x6040 := 6, 7, 0x0F) ove
 move:   a new profile-position target COUNTS beyond the drive's position (0x607A), then
         a new-set-point edge with change-immediately (0x6040 := 0x0F, 0x3F) over SDO.
 Prints what it did; exits non-zero, saying why, if the drive refused.
+
+morphd answers a drive powered behind its back with a quick stop over SDO at once, on the
+drive's one SDO channel, which this master shares: a reply of morphd's transfer can then
+reach this client (python-canopen: "Unexpected response"). Once the first write went
+through, such a clash ends the sequence and is printed, not an error: morphd's reaction
+is what the test checks.
 """
 import sys
-import time
 
 import canopen
 
@@ -22,20 +27,29 @@ def main():
         node = canopen.RemoteNode(node_id, eds)
         net.add_node(node)
         node.sdo.RESPONSE_TIMEOUT = 2.0
+
+        def write(index, value):
+            node.sdo[index].raw = value
+
         if action == "enable":
-            for cw in (0x06, 0x07, 0x0F):
-                node.sdo[0x6040].raw = cw
-            print(f"enabled node {node_id}: statusword 0x{node.sdo[0x6041].raw:04X}")
+            steps = [(f"0x6040 := 0x{cw:02X}", write, (0x6040, cw)) for cw in (0x06, 0x07, 0x0F)]
         elif action == "move":
-            delta = int(sys.argv[5])
             pos = node.sdo[0x6064].raw
-            node.sdo[0x607A].raw = pos + delta
-            node.sdo[0x6040].raw = 0x0F
-            node.sdo[0x6040].raw = 0x3F
-            time.sleep(0.2)
-            print(f"moved node {node_id}: target {pos + delta} from {pos}; 0.2 s later at {node.sdo[0x6064].raw}")
+            target = pos + int(sys.argv[5])
+            steps = [(f"0x607A := {target} (from {pos})", write, (0x607A, target)),
+                     ("0x6040 := 0x0F", write, (0x6040, 0x0F)),
+                     ("0x6040 := 0x3F", write, (0x6040, 0x3F))]
         else:
             sys.exit(f"unknown action {action!r}: enable or move")
+        for k, (what, fn, args) in enumerate(steps):
+            try:
+                fn(*args)
+            except canopen.SdoCommunicationError as e:
+                if k == 0:
+                    raise
+                print(f"node {node_id}: stopped before {what}: the SDO channel is busy with the other master ({e})")
+                return
+            print(f"node {node_id}: {what}")
     except canopen.SdoAbortedError as e:
         sys.exit(f"FAIL: the drive refused: abort 0x{e.code:08X}")
     finally:
