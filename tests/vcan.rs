@@ -43,8 +43,10 @@ fn lane_config() -> &'static str {
     PATH.get_or_init(|| {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let text = morphd::config::WING_TOML
-            .replace("heartbeat_loss_factor = 3", "heartbeat_loss_factor = 10")
-            .replace("sdo_timeout_ms = 200", "sdo_timeout_ms = 1000")
+            // A software-emulated guest on a noisy host stalls for over a second at times
+            // (seen: 1.0-1.2 s, every peer at once): 3 s budgets.
+            .replace("heartbeat_loss_factor = 3", "heartbeat_loss_factor = 30")
+            .replace("sdo_timeout_ms = 200", "sdo_timeout_ms = 3000")
             .replace("host_feedback_timeout_ms = 100", "host_feedback_timeout_ms = 1000")
             .replace("setpoint_ack_timeout_ms = 250", "setpoint_ack_timeout_ms = 2000")
             .replace(
@@ -204,11 +206,10 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     assert!(text(&o.stderr).contains(": morphd run"), "{}", text(&o.stderr));
     let o = morphd(&["sdo", "--bus", &iface(), "--force", "--node", "2", "read", "0x1000", "0"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
-    // The sim process dies: the daemon sees the feedback TPDOs stop (100 SYNC periods in
-    // the lane, 1 s) or the heartbeats stop (10 periods, 1 s), whichever comes first,
-    // and quick-stops.
+    // The sim process dies: the daemon sees the feedback TPDOs stop or the heartbeats
+    // stop (30 periods in the lane, 3 s), whichever comes first, and quick-stops.
     drop(sim);
-    let s = wait_json(&addr, 10, |s| s["mode"] == "estop");
+    let s = wait_json(&addr, 30, |s| s["mode"] == "estop");
     assert!(
         s["drives"]
             .as_array()
@@ -314,11 +315,17 @@ fn the_drives_stop_by_themselves_when_the_daemon_is_killed() {
     std::thread::sleep(Duration::from_millis(500));
     signal(&run, "KILL");
     let _ = run.0.wait();
-    // Consumer time: 100 ms x 10 in the lane's configuration; then the drives fault
-    // with a heartbeat error.
-    std::thread::sleep(Duration::from_millis(2000));
+    // Consumer time: 100 ms x 30 in the lane's configuration; then the drives fault
+    // with a heartbeat error. Waited for (an event, up to 30 s), not slept.
     for node in 1..=4u8 {
-        let sw = read_value(node, "0x6041", "0");
+        let t0 = std::time::Instant::now();
+        let sw = loop {
+            let sw = read_value(node, "0x6041", "0");
+            if sw & 0x0008 != 0 || t0.elapsed() > Duration::from_secs(30) {
+                break sw;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        };
         assert!(sw & 0x0008 != 0, "node {node} not in fault: statusword 0x{sw:04X}");
         assert_eq!(read_value(node, "0x1003", "1") & 0xFFFF, 0x8130, "node {node}: last error");
     }

@@ -178,6 +178,9 @@ struct Job<'a> {
     od: &'a ObjectDictionary,
     node: NodeId,
     report: DriveReport,
+    /// The first drive's: where it tells the others how long its first SDO round trip
+    /// took (see `commission`, the stagger).
+    first_round_trip: Option<tokio::sync::watch::Sender<Option<std::time::Duration>>>,
 }
 
 fn same(a: &Value, b: &Value) -> bool {
@@ -390,7 +393,12 @@ impl Job<'_> {
         if let Err(e) = self.h.nmt(NmtCommand::PreOperational, Some(self.node)).await {
             return Err(Outcome::Failed(self.failed(Step::PreOperational, None, None, Some(&e), e.to_string())));
         }
+        let t0 = tokio::time::Instant::now();
         let vendor = self.h.read(self.node, objects::VENDOR_ID, DataType::Unsigned32).await;
+        if let Some(tx) = self.first_round_trip.take() {
+            // An unanswered read measured nothing: the others start at once.
+            let _ = tx.send(Some(if vendor.is_ok() { t0.elapsed() } else { std::time::Duration::ZERO }));
+        }
         let vendor = match vendor {
             Ok(v) => v,
             Err(RequestError::Sdo(crate::canopen::sdo::SdoError::Timeout { .. })) => {
@@ -533,9 +541,25 @@ pub async fn commission(
     if let Some(dir) = &opts.dcf_out {
         let _ = std::fs::create_dir_all(dir);
     }
-    let jobs = plans.into_iter().map(|p| {
+    // The stagger: every drive's chain runs at once, one SDO request in flight per drive.
+    // Started together, chains of identical steps lock into step, and every round trip of
+    // one drive then waits behind a frame of another (measured with `bench commission`:
+    // two drives 1.17 x the lower bound, exactly one frame more per round trip). So drive
+    // k of n starts k/n of the first drive's first round trip later, and their frames fall
+    // into each other's waits for the drive. It costs at most one round trip.
+    let n = plans.len();
+    let (rt_tx, rt_rx) = tokio::sync::watch::channel(None::<std::time::Duration>);
+    let mut rt_tx = Some(rt_tx);
+    let jobs = plans.into_iter().enumerate().map(|(k, p)| {
         let (h, od, config, opts) = (h.clone(), Arc::clone(od), config.clone(), opts.clone());
+        let first_round_trip = rt_tx.take();
+        let mut rt_rx = rt_rx.clone();
         tokio::spawn(async move {
+            if k > 0 {
+                // Drive 0 gone before it measured (the sender dropped): start at once.
+                let rt = rt_rx.wait_for(Option::is_some).await.map(|v| v.unwrap_or_default()).unwrap_or_default();
+                tokio::time::sleep(rt.mul_f64(k as f64 / n as f64)).await;
+            }
             let report = DriveReport {
                 node: p.node,
                 name: p.name.clone(),
@@ -546,7 +570,7 @@ pub async fn commission(
                 stored: false,
                 dcf: None,
             };
-            let mut job = Job { h: &h, od: &od, node: p.node, report };
+            let mut job = Job { h: &h, od: &od, node: p.node, report, first_round_trip };
             if let Err(outcome) = job.run(&p, &config, &opts).await {
                 tracing::error!(node = %p.node, drive = %p.name, "commissioning failed: {outcome:?}");
                 job.report.outcome = outcome;
