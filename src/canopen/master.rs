@@ -64,6 +64,12 @@ pub struct Master {
     /// Closed while an E-stop stands: no SDO download of a controlword that powers a
     /// drive leaves the master (`SdoError::Gated`).
     power_gate_closed: bool,
+    /// Per node: a powering controlword was on the wire when the gate closed. A drive
+    /// may apply it after a quick stop RPDO of the same SYNC period (the last written
+    /// controlword wins), so once it is answered a quick stop follows it by SDO.
+    restop: Vec<bool>,
+    /// Quick stops sent after such a write (`restop`).
+    pub restops: u64,
 }
 
 impl Master {
@@ -79,7 +85,29 @@ impl Master {
             transmit: VecDeque::new(),
             events: VecDeque::new(),
             power_gate_closed: false,
+            restop: vec![false; 128],
+            restops: 0,
         }
+    }
+
+    /// After a transfer of `node` ended: the quick stop that follows a powering write
+    /// answered while the gate is closed (`restop`).
+    fn restop_if_due(&mut self, node: NodeId, now: Instant) {
+        let i = usize::from(node.get());
+        let in_flight = self.clients[i].as_ref().is_some_and(SdoClient::powering_in_flight);
+        if !self.restop[i] || in_flight {
+            return;
+        }
+        self.restop[i] = false;
+        if !self.power_gate_closed {
+            return;
+        }
+        self.restops += 1;
+        self.next_request += 1;
+        let id = RequestId(self.next_request);
+        let word = crate::cia402::controlword::QUICK_STOP_CMD.to_le_bytes().to_vec();
+        self.client(node).submit(id, SdoRequest::Download(crate::od::objects::CONTROLWORD, word), now);
+        self.collect_client(node);
     }
 
     fn client(&mut self, node: NodeId) -> &mut SdoClient {
@@ -125,6 +153,9 @@ impl Master {
         }
         for i in 1..=127u8 {
             if let Some(c) = self.clients[usize::from(i)].as_mut() {
+                if c.powering_in_flight() {
+                    self.restop[usize::from(i)] = true;
+                }
                 c.fail_queued_powering();
                 self.collect_client(NodeId::new(i).expect("1..=127"));
             }
@@ -204,6 +235,7 @@ impl Master {
             CobKind::SdoTx(node) if self.clients[usize::from(node.get())].is_some() => {
                 self.client(node).handle_frame(frame.data(), now);
                 self.collect_client(node);
+                self.restop_if_due(node, now);
             }
             CobKind::Tpdo(number, node) => self.events.push_back(MasterEvent::Pdo { node, number, frame }),
             CobKind::Heartbeat(node) if !frame.is_remote() => {
@@ -228,7 +260,9 @@ impl Master {
             let Some(c) = self.clients[usize::from(i)].as_mut() else { continue };
             if c.poll_timeout().is_some_and(|d| d <= now) {
                 c.handle_timeout(now);
-                self.collect_client(NodeId::new(i).expect("1..=127"));
+                let node = NodeId::new(i).expect("1..=127");
+                self.collect_client(node);
+                self.restop_if_due(node, now);
             }
         }
         self.heartbeat.handle_timeout(now);
@@ -304,6 +338,33 @@ mod tests {
         assert!(matches!(&ev[3], MasterEvent::Sdo { node, completion } if *node == n(1) && completion.id == a));
         assert_eq!(ev[4], MasterEvent::Heartbeat(HeartbeatEvent::BootUp(n(3))));
         assert!(matches!(ev[5], MasterEvent::Other(_)));
+    }
+
+    #[test]
+    fn a_powering_write_on_the_wire_when_the_gate_closes_is_followed_by_a_quick_stop() {
+        let t = Instant::now();
+        let mut m = Master::new(SdoConfig::default());
+        let cw = crate::od::objects::CONTROLWORD;
+        let switch_on = m.sdo(n(3), SdoRequest::Download(cw, 0x0007u16.to_le_bytes().to_vec()), t);
+        assert_eq!(std::iter::from_fn(|| m.poll_transmit()).count(), 1, "0x07 is on the wire");
+        m.set_power_gate(false);
+        assert_eq!(m.poll_transmit(), None, "nothing while it is in flight");
+        // The drive answers it: it may have applied it after the quick stop RPDO.
+        let reply = Frame::new(crate::canopen::CobId::new(0x583).unwrap(), &[0x60, 0x40, 0x60, 0, 0, 0, 0, 0]).unwrap();
+        m.handle_frame(reply, t);
+        let sent: Vec<(u16, Vec<u8>)> =
+            std::iter::from_fn(|| m.poll_transmit()).map(|f| (f.raw_id(), f.data().to_vec())).collect();
+        assert_eq!(sent, vec![(0x603, vec![0x2B, 0x40, 0x60, 0x00, 0x02, 0x00, 0, 0])], "a quick stop follows");
+        assert_eq!(m.restops, 1);
+        let ev: Vec<MasterEvent> = std::iter::from_fn(|| m.poll_event()).collect();
+        assert!(ev.iter().any(|e| matches!(e, MasterEvent::Sdo { completion, .. } if completion.id == switch_on)));
+        // With the gate open, a powering write's answer is followed by nothing.
+        m.set_power_gate(true);
+        m.sdo(n(4), SdoRequest::Download(cw, 0x000Fu16.to_le_bytes().to_vec()), t);
+        let _ = std::iter::from_fn(|| m.poll_transmit()).count();
+        let reply = Frame::new(crate::canopen::CobId::new(0x584).unwrap(), &[0x60, 0x40, 0x60, 0, 0, 0, 0, 0]).unwrap();
+        m.handle_frame(reply, t);
+        assert_eq!(m.poll_transmit(), None);
     }
 
     #[test]

@@ -88,7 +88,10 @@ fn fresh(addr: &str, after: &serde_json::Value, n: u64, trial: &str) -> serde_js
 pub fn estop(addr: &str) -> serde_json::Value {
     let (code, body) = http(addr, "POST", "/api/estop", Some("{}"));
     assert_eq!(code, 200, "E-stop: {body}");
-    wait_status(addr, 60, "every drive disabled after the E-stop", |s| s["mode"] == "estop" && all_disabled(s))
+    let at_stop = samples(&http(addr, "GET", "/api/status", None).1);
+    wait_status(addr, 60, "every drive disabled after the E-stop", |s| {
+        s["mode"] == "estop" && samples(s).iter().zip(&at_stop).all(|(a, b)| *a >= b + 2) && all_disabled(s)
+    })
 }
 
 /// A procedure to cut short: its name, and the request that starts it.
@@ -160,9 +163,13 @@ pub fn estop_during(addr: &str, p: &Procedure, n: usize) -> Outcome {
         if pcode != 200 {
             out.cut_short += 1;
         }
-        // The procedure's job is over (it answered); the drives must now be disabled,
-        // and stay so.
-        let s = wait_status(addr, 60, &trial, |s| s["mode"] == "estop" && all_disabled(s));
+        // The procedure's job is over (it answered). A drive's TPDO is sampled at a SYNC
+        // before the RPDO of that SYNC applies, so the stop shows from the second fresh
+        // sample on: judged from there, the drives must be disabled, and stay so.
+        let at_stop = samples(&http(addr, "GET", "/api/status", None).1);
+        let s = wait_status(addr, 60, &trial, |s| {
+            s["mode"] == "estop" && samples(s).iter().zip(&at_stop).all(|(a, b)| *a >= b + 2) && all_disabled(s)
+        });
         fresh(addr, &s, 20, &trial);
         out.trials += 1;
     }

@@ -256,6 +256,11 @@ impl SdoClient {
         self.queue = kept;
     }
 
+    /// A controlword that powers the drive is on the wire now (sent, not yet answered).
+    pub fn powering_in_flight(&self) -> bool {
+        self.active.as_ref().is_some_and(|a| a.request.powering_controlword().is_some())
+    }
+
     /// Fails `request` at once, without sending it (the power gate is closed).
     pub fn refuse(&mut self, id: RequestId, request: &SdoRequest, word: u16) {
         let object = request.object();
