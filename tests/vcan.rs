@@ -207,15 +207,16 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     let o = morphd(&["sdo", "--bus", &iface(), "--force", "--node", "2", "read", "0x1000", "0"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     // The sim process dies: the daemon sees the feedback TPDOs stop or the heartbeats
-    // stop (30 periods in the lane, 3 s), whichever comes first, and quick-stops.
+    // stop (30 periods in the lane, 3 s), or a set-point of the trim in flight go
+    // unacknowledged (2 s in the lane), whichever comes first, and quick-stops.
     drop(sim);
     let s = wait_json(&addr, 30, |s| s["mode"] == "estop");
     assert!(
-        s["drives"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|d| d["fault"].as_str().is_some_and(|f| f.contains("heartbeat lost") || f.contains("feedback lost"))),
+        s["drives"].as_array().unwrap().iter().all(|d| d["fault"]
+            .as_str()
+            .is_some_and(|f| f.contains("heartbeat lost")
+                || f.contains("feedback lost")
+                || f.contains("set-point not acknowledged"))),
         "{s}"
     );
     signal(&run, "TERM");
