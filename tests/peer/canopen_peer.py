@@ -28,7 +28,9 @@ def main():
     try:
         node = canopen.BaseNode402(node_id, eds)
         net.add_node(node)
-        node.sdo.RESPONSE_TIMEOUT = 2.0
+        # A software-emulated guest on a noisy host stalls for seconds at times (the
+        # lane's own budgets are 3 s): 5 s, as for the lane's morphd.
+        node.sdo.RESPONSE_TIMEOUT = 5.0
         checks = [
             ("device type", node.sdo[0x1000].raw, 0x00020192),
             ("vendor id", node.sdo[0x1018][1].raw, 0xFB),

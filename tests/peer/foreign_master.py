@@ -26,7 +26,9 @@ def main():
     try:
         node = canopen.RemoteNode(node_id, eds)
         net.add_node(node)
-        node.sdo.RESPONSE_TIMEOUT = 2.0
+        # A software-emulated guest on a noisy host stalls for seconds at times (the
+        # lane's own budgets are 3 s): 5 s, as for the lane's morphd.
+        node.sdo.RESPONSE_TIMEOUT = 5.0
 
         def write(index, value):
             node.sdo[index].raw = value

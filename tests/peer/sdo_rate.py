@@ -19,7 +19,9 @@ def main():
     try:
         node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
         net.add_node(node)
-        node.sdo.RESPONSE_TIMEOUT = 2.0
+        # A software-emulated guest on a noisy host stalls for seconds at times (the
+        # lane's own budgets are 3 s): 5 s, as for the lane's morphd.
+        node.sdo.RESPONSE_TIMEOUT = 5.0
         node.sdo.upload(0x1000, 0)
         t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(count):
