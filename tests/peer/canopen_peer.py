@@ -29,7 +29,7 @@ def main():
         node = canopen.BaseNode402(node_id, eds)
         net.add_node(node)
         # A software-emulated guest on a noisy host stalls for seconds at times (the
-        # lane's own budgets are 3 s): 5 s, as for the lane's morphd.
+        # lane's own budgets for morphd are 3 s): 5 s.
         node.sdo.RESPONSE_TIMEOUT = 5.0
         checks = [
             ("device type", node.sdo[0x1000].raw, 0x00020192),

@@ -27,7 +27,7 @@ def main():
         node = canopen.RemoteNode(node_id, eds)
         net.add_node(node)
         # A software-emulated guest on a noisy host stalls for seconds at times (the
-        # lane's own budgets are 3 s): 5 s, as for the lane's morphd.
+        # lane's own budgets for morphd are 3 s): 5 s.
         node.sdo.RESPONSE_TIMEOUT = 5.0
 
         def write(index, value):

@@ -20,7 +20,7 @@ def main():
         node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
         net.add_node(node)
         # A software-emulated guest on a noisy host stalls for seconds at times (the
-        # lane's own budgets are 3 s): 5 s, as for the lane's morphd.
+        # lane's own budgets for morphd are 3 s): 5 s.
         node.sdo.RESPONSE_TIMEOUT = 5.0
         node.sdo.upload(0x1000, 0)
         t0, c0 = time.perf_counter(), time.process_time()
