@@ -42,24 +42,44 @@ fn main() -> ExitCode {
         // SAFETY: setting a signal's disposition to its default, before any thread starts.
         unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     }
+    let format = cli.log_format;
     let result = morphd::cli::run(cli);
     // Every log line out before the final word.
     drop(log);
     match result {
         Ok(code) => code,
         Err(e) => {
+            let code = morphd::cli::exit::code_of(&e);
             // Our error messages usually carry their cause's text already: print a cause
             // only when it adds something.
-            let mut shown = e.to_string();
-            eprintln!("error: {shown}");
+            let mut lines = vec![e.to_string()];
             for cause in e.chain().skip(1) {
                 let text = cause.to_string();
-                if !shown.contains(&text) {
-                    eprintln!("  caused by: {text}");
-                    shown.push_str(&text);
+                if !lines.iter().any(|l| l.contains(&text)) {
+                    lines.push(text);
                 }
             }
-            ExitCode::FAILURE
+            let out = match format {
+                morphd::cli::LogFormat::Text => {
+                    let mut out = format!("error: {}\n", lines[0]);
+                    for c in &lines[1..] {
+                        out.push_str(&format!("  caused by: {c}\n"));
+                    }
+                    out
+                }
+                // The last line of a JSON log is JSON too, as a collector parses it.
+                morphd::cli::LogFormat::Json => format!(
+                    "{}\n",
+                    serde_json::json!({
+                        "level": "ERROR",
+                        "fields": { "message": lines[0], "causes": &lines[1..], "exit_code": code },
+                        "target": "morphd",
+                    })
+                ),
+            };
+            // A closed stderr has no one to tell.
+            let _ = std::io::Write::write_all(&mut std::io::stderr(), out.as_bytes());
+            ExitCode::from(code)
         }
     }
 }

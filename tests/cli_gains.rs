@@ -67,7 +67,7 @@ fn the_check_refuses_the_papers_factor_and_says_which_loop() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config_with(dir.path(), "table = \"epos2\"", "table = \"paper\"");
     let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stdout));
+    assert_eq!(out.status.code(), Some(5), "{}", text(&out.stdout));
     let err = text(&out.stderr);
     assert!(err.contains("the gain check: current loop: unstable in the drive's sampled loops"), "{err}");
     assert!(text(&out.stdout).contains("current   UNSTABLE"), "{}", text(&out.stdout));
@@ -88,21 +88,21 @@ fn the_table_shows_what_the_papers_factor_would_write_and_the_drive_apply() {
         table.contains("warning: current I gain (0x60F6:02)") && table.contains("an EPOS2 applies 3.91e1"),
         "{table}"
     );
-    // ... and its simulation of the drive refuses it (exit 2).
-    assert_eq!(out.status.code(), Some(2));
+    // ... and its simulation of the drive refuses it (exit 5, a gain refusal).
+    assert_eq!(out.status.code(), Some(5));
 }
 
 #[test]
-fn paper_gains_exit_2_naming_the_speed_p_gain() {
+fn paper_gains_exit_5_naming_the_speed_p_gain() {
     let cfg = repo("configs/paper-gains.toml");
     let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(5));
     let err = text(&out.stderr);
     for needle in ["0x60F9:01", "65355", "32767"] {
         assert!(err.contains(needle), "{needle} not in {err}");
     }
     let out = morphd(&["gains", "--json", "--config", cfg.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(5));
     let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let sp = doc["gains"].as_array().unwrap().iter().find(|g| g["object"] == "0x60F9:01").unwrap().clone();
     assert_eq!(sp["epos"], 65355);
@@ -131,7 +131,7 @@ fn bad_config_gives_file_line_and_key() {
     for (from, to, key) in cases {
         let cfg = config_with(dir.path(), from, to);
         let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
-        assert_eq!(out.status.code(), Some(1), "{from} -> {to}");
+        assert_eq!(out.status.code(), Some(6), "{from} -> {to}: a refused input file");
         let err = text(&out.stderr);
         assert!(err.contains(&format!("{}:", cfg.display())), "{err}");
         assert!(err.contains(key), "{key} not in {err}");
@@ -159,7 +159,7 @@ fn bad_eds_named_by_the_config_is_reported() {
         std::fs::write(dir.path().join("drive.eds"), eds.replacen(from, to, 1)).unwrap();
         let cfg = config_with(dir.path(), "# eds = \"../od/epos2.eds\"", "eds = \"drive.eds\"");
         let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
-        assert_eq!(out.status.code(), Some(1));
+        assert_eq!(out.status.code(), Some(6), "a refused input file");
         let err = text(&out.stderr);
         assert!(err.contains("drive.eds:") && err.contains(needle), "{needle} not in {err}");
     }

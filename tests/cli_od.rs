@@ -33,7 +33,7 @@ fn od_check_reports_every_file_and_fails_on_any_error() {
     let (g, b) = (good.to_str().unwrap(), bad.to_str().unwrap());
 
     let o = morphd(&["od", "check", g, b]);
-    assert_eq!(o.status.code(), Some(1), "an error in any file fails the check");
+    assert_eq!(o.status.code(), Some(6), "an error in any file fails the check (a refused input)");
     let text = out(&o);
     assert!(text.contains("[ToolInfos] warning: section not in CiA 306"), "{text}");
     assert!(text.contains(":7: warning: the file is not UTF-8: read as Latin-1"), "{text}");

@@ -184,7 +184,7 @@ fn simulate_writes_csv_and_svg() {
     assert_eq!(picture.matches("<path").count(), 6);
     let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper-gains.toml");
     let o = morphd(&["simulate", "ramp", "-c", paper, "--csv", csv.to_str().unwrap(), "--svg", svg.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(5), "a gain that does not fit: exit 5");
     assert!(err(&o).contains("65355"), "{}", err(&o));
     let o = morphd(&[
         "simulate",
@@ -398,7 +398,8 @@ fn run_refuses_a_bad_port_record_folder_or_token_before_commissioning() {
     let t0 = std::time::Instant::now();
     let o = std::process::Command::new(exe).args(["run", "--bus", "mem", "--listen", &addr]).output().unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", err(&o));
-    assert!(err(&o).contains(&format!("listening on {addr} (is another morphd running?)")), "{}", err(&o));
+    assert!(err(&o).contains(&format!("listening on {addr}: ")), "{}", err(&o));
+    assert!(err(&o).contains("the port is taken: another morphd, or another service"), "{}", err(&o));
     assert!(!err(&o).contains("commission"), "nothing commissioned: {}", err(&o));
     let o = std::process::Command::new(exe)
         .args(["run", "--bus", "mem", "--listen", "127.0.0.1:0", "--record", "/proc/morphd-cannot-be-here"])

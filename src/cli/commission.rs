@@ -42,9 +42,31 @@ pub fn sdo_config(config: &crate::config::Config) -> SdoConfig {
     }
 }
 
+/// A folder the DCFs can be written to: made if missing, and tried with a file of our
+/// own, before any drive is touched (a DCF that cannot be written after four drives were
+/// programmed loses the record of what they hold).
+pub fn check_output_dir(option: &str, dir: &std::path::Path) -> anyhow::Result<()> {
+    let shown = dir.display();
+    if dir.exists() && !dir.is_dir() {
+        anyhow::bail!("{option} {shown}: not a folder (give a folder for one DCF per drive)");
+    }
+    std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{option} {shown}: cannot make the folder: {e}"))?;
+    let probe = dir.join(format!(".morphd-write-check-{}", std::process::id()));
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+        .map_err(|e| anyhow::anyhow!("{option} {shown}: cannot write into it: {e}"))?;
+    std::fs::remove_file(&probe).map_err(|e| anyhow::anyhow!("{option} {shown}: removing {}: {e}", probe.display()))?;
+    Ok(())
+}
+
 pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
     let config = args.config.load()?;
     let od = load_od(&config)?;
+    if let Some(dir) = &args.dcf_out {
+        check_output_dir("--dcf-out", dir)?;
+    }
     runtime()?.block_on(async {
         // SIGTERM/SIGINT/SIGHUP, caught before any work: the transfer under way ends,
         // nothing more is written, the report says what was done, and the exit code is 4.
@@ -70,12 +92,15 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
         } else {
             print!("{report}");
         }
-        Ok(if report.interrupted() {
-            ExitCode::from(4)
+        use super::exit::{self, DRIVES, GAINS_REFUSED, INTERRUPTED, OK};
+        Ok(exit::exit(if report.interrupted() {
+            INTERRUPTED
+        } else if report.gains_refused() {
+            GAINS_REFUSED
         } else if report.all_ok() {
-            ExitCode::SUCCESS
+            OK
         } else {
-            ExitCode::from(3)
-        })
+            DRIVES
+        }))
     })
 }

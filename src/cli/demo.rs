@@ -54,17 +54,17 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
         let bus = BusArg { bus: Some(super::bus_arg::MEMORY_BUS.into()) };
         let opened = bus.open(&config, &od)?;
         super::realtime::apply(config.supervision.realtime)?;
-        println!("morphd demo: {} simulated EPOS2 drives on an in-process bus (no CAN hardware needed)", config.drives.len());
+        say!("morphd demo: {} simulated EPOS2 drives on an in-process bus (no CAN hardware needed)", config.drives.len());
         let (h, _driver) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
         let sup = supervisor::start(h, Arc::clone(&config), od, StartOptions { commission: true, record: args.record.clone(), stop: None, wait_for_reset: false }).await?;
-        println!("commissioned and enabled; pushing flight case {}", args.case);
+        say!("commissioned and enabled; pushing flight case {}", args.case);
         sup.request(Request::Mode(Mode::FlightCase)).await?;
         sup.request(Request::FlightCase(args.case)).await?;
         let a = listener.local_addr()?;
         let j = "-H 'content-type: application/json'";
         let example: Vec<&str> = config.drives.iter().map(|_| "0.5").collect();
         let example = example.join(", ");
-        println!("try:\n  curl http://{a}/api/status\n  curl http://{a}/api/flight-cases\n  curl -X POST http://{a}/api/flight-case -d '{{\"id\": 20}}' {j}\n  curl -X POST http://{a}/api/mode -d '{{\"mode\": \"manual\"}}' {j}\n  curl -X POST http://{a}/api/setpoint -d '{{\"dy_mm\": [{example}]}}' {j}\n  curl -X POST http://{a}/api/estop {j} ; curl -X POST http://{a}/api/reset {j}");
+        say!("try:\n  curl http://{a}/api/status\n  curl http://{a}/api/flight-cases\n  curl -X POST http://{a}/api/flight-case -d '{{\"id\": 20}}' {j}\n  curl -X POST http://{a}/api/mode -d '{{\"mode\": \"manual\"}}' {j}\n  curl -X POST http://{a}/api/setpoint -d '{{\"dy_mm\": [{example}]}}' {j}\n  curl -X POST http://{a}/api/estop {j} ; curl -X POST http://{a}/api/reset {j}");
         let seconds = args.seconds;
         let status = sup.clone();
         let stop = async move {
@@ -77,7 +77,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
                 }
                 None => signals.stopped().await,
             }
-            print!("{}", summary(&status.status()));
+            say_raw!("{}", summary(&status.status()));
         };
         serve(sup, listener, &args.api, token, stop).await?;
         Ok(ExitCode::SUCCESS)

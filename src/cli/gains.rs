@@ -1,5 +1,5 @@
 //! `morphd gains`: the gain table and the gain check (a simulation of the drive's own
-//! sampled loops), as text or JSON; exit 2 when a gain does not fit or the check fails.
+//! sampled loops), as text or JSON; exit 5 when a gain does not fit or the check fails.
 
 use std::process::ExitCode;
 
@@ -16,9 +16,6 @@ pub struct GainsArgs {
     #[arg(long)]
     pub json: bool,
 }
-
-/// Exit status when some gain does not fit its object.
-pub const EXIT_OUT_OF_RANGE: u8 = 2;
 
 pub fn run(args: &GainsArgs) -> anyhow::Result<ExitCode> {
     let config = args.config.load()?;
@@ -75,7 +72,7 @@ pub fn run(args: &GainsArgs) -> anyhow::Result<ExitCode> {
     eprintln!(
         "error: nothing would be written to a drive: a gain is never clamped, and a gain set the drive's simulated loops refuse is not commissioned (morphd commission --accept-unchecked-gains overrides the check)."
     );
-    Ok(ExitCode::from(EXIT_OUT_OF_RANGE))
+    Ok(super::exit::exit(super::exit::GAINS_REFUSED))
 }
 
 /// The check's verdicts, a loop a line, then the sensitivity lines.

@@ -1,10 +1,30 @@
 //! The command line: one file per subcommand. Each returns an exit code or an error
 //! for `main` to print once.
 
+/// `println!` for the daemons (`run`, `demo`, `sim`), which keep SIGPIPE ignored: a
+/// reader that has gone (`morphd demo | head -1`) loses the rest of their stdout, and
+/// the daemon goes on (`println!` would panic).
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+/// `print!` for the daemons, as [`say!`].
+macro_rules! say_raw {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let mut out = std::io::stdout();
+        let _ = write!(out, $($arg)*);
+        let _ = out.flush();
+    }};
+}
+
 pub mod bench;
 pub mod bus_arg;
 pub mod commission;
 pub mod demo;
+pub mod exit;
 pub mod gains;
 pub mod monitor;
 pub mod nmt;

@@ -116,7 +116,7 @@ fn check(files: &[PathBuf], json: bool) -> ExitCode {
             }
         }
     }
-    if reports.iter().all(|r| r.ok) { ExitCode::SUCCESS } else { ExitCode::from(1) }
+    if reports.iter().all(|r| r.ok) { ExitCode::SUCCESS } else { super::exit::exit(super::exit::INPUT_REFUSED) }
 }
 
 /// `INDEX` or `INDEX:SUB`, with `morphd sdo`'s parsing and range checks.

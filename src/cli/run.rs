@@ -5,8 +5,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 
-use anyhow::Context;
-
 use super::ConfigArg;
 use super::bus_arg::{MasterBusArg, daemon_runtime, load_od};
 use super::commission::sdo_config;
@@ -18,8 +16,9 @@ use crate::daemon::supervisor::{self, StartOptions, SupervisorHandle};
 /// Where and how the control API listens (`run` and `demo`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct ListenArgs {
-    /// Address of the control API (loopback unless a token is configured).
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    /// Address of the control API, IP:PORT or localhost:PORT (loopback unless a token
+    /// is configured; [::1]:8080 for IPv6).
+    #[arg(long, default_value = "127.0.0.1:8080", value_parser = parse_listen)]
     pub listen: SocketAddr,
     /// A host name the API answers to besides IP addresses and localhost (as the
     /// browser's address bar has it, without the port); repeatable. Any other Host is
@@ -34,6 +33,19 @@ pub struct ListenArgs {
     pub header_timeout_ms: u64,
 }
 
+/// `--listen`: an IP address and port, or `localhost:PORT` (the loopback address, IPv4).
+pub fn parse_listen(s: &str) -> Result<SocketAddr, String> {
+    if let Some(port) = s.strip_prefix("localhost:") {
+        let port: u16 = port.parse().map_err(|_| format!("{s:?}: the port {port:?} is not 0..=65535"))?;
+        return Ok(SocketAddr::from(([127, 0, 0, 1], port)));
+    }
+    s.parse().map_err(|_| {
+        format!(
+            "{s:?} is not accepted: an IP address and port (127.0.0.1:8080, 0.0.0.0:8080, [::1]:8080) or localhost:PORT"
+        )
+    })
+}
+
 impl ListenArgs {
     /// Checks the address against the token and binds it: before any drive is touched,
     /// so a port in use is an error with nothing commissioned.
@@ -46,11 +58,21 @@ impl ListenArgs {
                 );
             }
         }
-        let listener = tokio::net::TcpListener::bind(self.listen)
-            .await
-            .with_context(|| format!("listening on {} (is another morphd running?)", self.listen))?;
+        let listener = tokio::net::TcpListener::bind(self.listen).await.map_err(|e| {
+            let hint = match e.kind() {
+                std::io::ErrorKind::AddrInUse => {
+                    "the port is taken: another morphd, or another service (ss -ltnp shows which)"
+                }
+                std::io::ErrorKind::PermissionDenied if self.listen.port() < 1024 => {
+                    "a port below 1024 needs CAP_NET_BIND_SERVICE (AmbientCapabilities= in the unit): use 8080"
+                }
+                std::io::ErrorKind::AddrNotAvailable => "no interface of this host has that address",
+                _ => "--listen takes IP:PORT, e.g. 127.0.0.1:8080",
+            };
+            anyhow::anyhow!("listening on {}: {e}; {hint}", self.listen)
+        })?;
         let addr = listener.local_addr()?;
-        eprintln!("bound {addr} for the control API: it serves once the drives are up");
+        tracing::info!(%addr, "bound {addr} for the control API: it serves once the drives are up");
         Ok(listener)
     }
 
@@ -92,10 +114,10 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     let addr = listener.local_addr()?;
     if let Some(dir) = &sup.recording_dir {
-        println!("recording into {}", dir.display());
+        say!("recording into {}", dir.display());
     }
-    println!("control API on http://{addr}/api/status");
-    println!("operator page on http://{addr}/");
+    say!("control API on http://{addr}/api/status");
+    say!("operator page on http://{addr}/");
     let state = ApiState { sup: sup.clone(), token, hosts: api::guard::HostPolicy::new(&api_args.allow_host) };
     // Serving from here on: the service manager may say the service is up.
     super::notify::notify("READY=1");
@@ -105,11 +127,11 @@ pub async fn serve(
     watchdog.abort();
     let report = sup.shutdown().await;
     if let Some(c) = report.counts {
-        println!("{}", recording_summary(&c));
+        say!("{}", recording_summary(&c));
     }
     match report.stopped {
         Ok(()) => {
-            println!("stopped: quick stop and disable sent to every drive");
+            say!("stopped: quick stop and disable sent to every drive");
             Ok(())
         }
         Err(e) => anyhow::bail!("shutdown: {e}"),
@@ -182,16 +204,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             stop: Some(Arc::clone(&signals.flag)),
             wait_for_reset: args.wait_for_reset,
         };
-        let sup = match supervisor::start(h, Arc::clone(&config), od, opts).await {
-            Err(e @ supervisor::StartError::Interrupted(_)) => {
-                eprintln!("{e}");
-                return Ok(ExitCode::from(4));
-            }
-            other => other?,
-        };
+        // The exit code follows the cause (cli::exit::code_of): interrupted 4, a gain
+        // refusal 5, a drive that failed 3.
+        let sup = supervisor::start(h, Arc::clone(&config), od, opts).await?;
         // From here on, `serve` answers the signals (quick stop, disable, exit 0); one
         // that came while the drives were being enabled is answered at once.
-        print!("{}", summary(&sup.status()));
+        say_raw!("{}", summary(&sup.status()));
         serve(sup, listener, &args.api, token, signals.stopped()).await?;
         Ok(ExitCode::SUCCESS)
     })

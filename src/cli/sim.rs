@@ -48,7 +48,7 @@ pub fn run(args: &SimArgs) -> anyhow::Result<ExitCode> {
             handle.inject(node, fault);
         }
         let list: Vec<String> = nodes.iter().map(ToString::to_string).collect();
-        eprintln!("simulating EPOS2 node(s) {} on {iface}; Ctrl-C to stop", list.join(","));
+        tracing::info!("simulating EPOS2 node(s) {} on {iface}; Ctrl-C to stop", list.join(","));
         tokio::select! {
             r = task => r.context("simulator task")??,
             _ = tokio::signal::ctrl_c() => {}

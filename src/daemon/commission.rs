@@ -129,6 +129,11 @@ impl Report {
         self.drives.iter().all(|d| d.outcome == Outcome::Ok)
     }
 
+    /// The gain check refused the set: nothing was written to any drive.
+    pub fn gains_refused(&self) -> bool {
+        self.drives.iter().any(|d| matches!(d.outcome, Outcome::GainsRefused(_)))
+    }
+
     pub fn interrupted(&self) -> bool {
         self.drives.iter().any(|d| matches!(d.outcome, Outcome::Interrupted(_)))
     }

@@ -108,6 +108,8 @@ pub enum StartError {
     Plan(#[from] plan::PlanError),
     #[error("commissioning failed; nothing was started:\n{0}")]
     Commission(String),
+    #[error("the gain check refuses the gains; nothing was written or started:\n{0}")]
+    GainsRefused(String),
     #[error("stopped by a signal during commissioning; nothing was started:\n{0}")]
     Interrupted(String),
     #[error("{0}")]
@@ -232,6 +234,9 @@ pub async fn start(
         let report = commission(&h, &config, &od, &options, &[]).await?;
         if report.interrupted() {
             return Err(StartError::Interrupted(report.to_string()));
+        }
+        if report.gains_refused() {
+            return Err(StartError::GainsRefused(report.to_string()));
         }
         if !report.all_ok() {
             return Err(StartError::Commission(report.to_string()));
