@@ -34,6 +34,7 @@ fn main() -> ExitCode {
     // SAFETY: setting a signal's disposition, before any thread starts.
     unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
     let log = init_log(cli.log_format);
+    morphd::cli::diag::set_json(cli.log_format == morphd::cli::LogFormat::Json);
     if cli.command.prints_a_stream() {
         // `morphd monitor | head`, `morphd gains | head -3`: a reader that has gone ends
         // the tool quietly, as every Unix filter (Rust ignores SIGPIPE, so println! would
@@ -59,24 +60,16 @@ fn main() -> ExitCode {
                     lines.push(text);
                 }
             }
-            let out = match format {
-                morphd::cli::LogFormat::Text => {
-                    let mut out = format!("error: {}\n", lines[0]);
-                    for c in &lines[1..] {
-                        out.push_str(&format!("  caused by: {c}\n"));
-                    }
-                    out
+            let mut out = morphd::cli::diag::format_line(
+                morphd::cli::diag::Level::Error,
+                &lines[0],
+                serde_json::json!({ "causes": &lines[1..], "exit_code": code }),
+            );
+            if format == morphd::cli::LogFormat::Text {
+                for c in &lines[1..] {
+                    out.push_str(&format!("  caused by: {c}\n"));
                 }
-                // The last line of a JSON log is JSON too, as a collector parses it.
-                morphd::cli::LogFormat::Json => format!(
-                    "{}\n",
-                    serde_json::json!({
-                        "level": "ERROR",
-                        "fields": { "message": lines[0], "causes": &lines[1..], "exit_code": code },
-                        "target": "morphd",
-                    })
-                ),
-            };
+            }
             // A closed stderr has no one to tell.
             let _ = std::io::Write::write_all(&mut std::io::stderr(), out.as_bytes());
             ExitCode::from(code)

@@ -70,7 +70,7 @@ fn monitor_replays_a_candump_log_and_reports_bad_lines() {
     let o = morphd(&["monitor", "--replay", log.to_str().unwrap()]);
     assert!(o.status.success(), "{}", err(&o));
     let text = out(&o);
-    assert!(text.contains("read 0x60F6:01 Current Regulator P-Gain = 67 01"), "{text}");
+    assert!(text.contains("read 0x60F6:01 Current Regulator P-Gain = 359 (67 01)"), "{text}");
     assert!(text.contains("following error"), "{text}");
     // A foreign line and a last line cut short (a recording that ran out of disk): both
     // skipped and counted, with file:line; the records around them are replayed.

@@ -206,10 +206,33 @@ fn no_value(body: &axum::body::Bytes) -> Result<(), ApiError> {
     Err(ApiError(StatusCode::BAD_REQUEST, "this request takes no value: send {} (or nothing) as its body".into()))
 }
 
-async fn estop(State(s): State<ApiState>) -> Reply {
+async fn estop(State(s): State<ApiState>, req: Request) -> Reply {
     // Whatever the body (a form, text, nothing): a stop is a stop.
-    done(&s.sup, Command::Estop).await
+    let source = client_of(&req);
+    let mode = s.sup.request_from(Command::Estop, Some(source)).await.map_err(ApiError::from)?;
+    Ok(Json(serde_json::json!({ "ok": true, "mode": mode })))
 }
+
+/// Who sent a request, for the event log: the peer address (when the server knows it),
+/// the user agent, and whether it carried the token. Control characters are dropped so
+/// that a header cannot forge a log line.
+fn client_of(req: &Request) -> String {
+    let peer = req
+        .extensions()
+        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+        .map_or_else(|| "an unknown address".to_string(), |c| c.0.to_string());
+    let agent: String = req
+        .headers()
+        .get(axum::http::header::USER_AGENT)
+        .map(|v| String::from_utf8_lossy(v.as_bytes()).chars().filter(|c| !c.is_control()).take(120).collect())
+        .unwrap_or_else(|| "no user agent".into());
+    let anonymous = req.extensions().get::<Anonymous>().is_some();
+    format!("{peer}, {agent}{}", if anonymous { ", without the API token" } else { "" })
+}
+
+/// Marks an E-stop that came without the configured token (taken all the same).
+#[derive(Clone, Copy)]
+struct Anonymous;
 
 async fn reset(State(s): State<ApiState>, body: axum::body::Bytes) -> Reply {
     no_value(&body)?;
@@ -229,8 +252,9 @@ async fn authorize(
 ) -> Result<Response, ApiError> {
     if req.method() == Method::POST && req.uri().path() == "/api/estop" {
         guard::check_stop(&headers)?;
+        let mut req = req;
         if s.token.as_ref().is_some_and(|t| !guard::token_ok(&headers, t)) {
-            tracing::warn!("E-stop from a client without the API token: taken");
+            req.extensions_mut().insert(Anonymous);
         }
         return Ok(next.run(req).await);
     }

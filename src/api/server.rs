@@ -54,7 +54,15 @@ pub async fn serve(listener: TcpListener, app: Router, limits: Limits, stop: imp
                     let _ = stream.set_nodelay(true);
                     let id = next_id;
                     next_id += 1;
-                    let service = TowerToHyperService::new(app.clone());
+                    // Every request knows its client's address (`ConnectInfo`): an E-stop
+                    // says who sent it.
+                    let service = TowerToHyperService::new(tower::ServiceExt::map_request(
+                        app.clone(),
+                        move |mut req: axum::http::Request<hyper::body::Incoming>| {
+                            req.extensions_mut().insert(axum::extract::ConnectInfo(peer));
+                            req
+                        },
+                    ));
                     let done = done_tx.clone();
                     let task = tokio::spawn(async move {
                         let mut http = hyper::server::conn::http1::Builder::new();

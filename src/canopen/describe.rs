@@ -15,6 +15,63 @@ fn name(od: Option<&ObjectDictionary>, at: ObjectIndex) -> String {
     }
 }
 
+/// The unit of an object's value as the EPOS2 gives it (its firmware specification's
+/// units), for the objects a commissioning engineer reads most; none for the rest.
+fn unit_of(at: ObjectIndex) -> Option<&'static str> {
+    Some(match (at.index, at.sub) {
+        (0x6064 | 0x607A | 0x6062 | 0x60F4 | 0x6065 | 0x6067 | 0x607C, _) => "counts",
+        (0x606C | 0x6069 | 0x606B | 0x6081 | 0x607F | 0x6080 | 0x60FF, _) => "rpm",
+        (0x6083..=0x6085, _) => "rpm/s",
+        (0x6078 | 0x6071 | 0x2030, _) => "mA",
+        (0x6068 | 0x1017, _) => "ms",
+        (0x207C, 1..=2) => "mV",
+        (0x6410, 1 | 4) => "mA",
+        (0x6410, 5) => "ms",
+        _ => return None,
+    })
+}
+
+/// The value of `at` in `bytes` (an expedited transfer's data, up to 4 bytes), decoded
+/// by its type in the dictionary and shown with its unit and the raw bytes:
+/// `5000 rpm (88 13)`; the raw bytes alone when the type is not known or does not fit.
+fn value_of(od: Option<&ObjectDictionary>, at: ObjectIndex, bytes: &[u8]) -> String {
+    let raw = hex(bytes);
+    let Some(e) = od.and_then(|od| od.entry(at)) else { return raw };
+    let Some(n) = e.data_type.size() else { return raw };
+    if !e.data_type.is_numeric() || n > bytes.len() {
+        return raw;
+    }
+    match crate::od::Value::from_bytes(e.data_type, &bytes[..n]) {
+        Ok(v) => {
+            let word = at == objects::STATUSWORD || at == objects::CONTROLWORD;
+            let shown = match v.as_i128() {
+                Some(w) if word => format!("0x{w:04X}"),
+                _ => v.to_string(),
+            };
+            match unit_of(at) {
+                Some(u) => format!("{shown} {u} ({raw})"),
+                None => format!("{shown} ({raw})"),
+            }
+        }
+        Err(_) => raw,
+    }
+}
+
+/// Whether a frame concerns `node` (`monitor --node`): its PDOs, SDOs, EMCY and
+/// heartbeat, and NMT commands to it or to all nodes; not SYNC.
+pub fn concerns(frame: &Frame, node: super::NodeId) -> bool {
+    match cob::classify(frame.id()) {
+        CobKind::Nmt => NmtCommand::decode(frame.data()).is_some_and(|(_, n)| n.is_none_or(|n| n == node)),
+        CobKind::Emcy(n)
+        | CobKind::Tpdo(_, n)
+        | CobKind::Rpdo(_, n)
+        | CobKind::SdoRx(n)
+        | CobKind::SdoTx(n)
+        | CobKind::Heartbeat(n) => n == node,
+        CobKind::Sync | CobKind::Other => false,
+    }
+}
+
 fn hex(data: &[u8]) -> String {
     data.iter().map(|b| format!("{b:02X}")).collect::<Vec<_>>().join(" ")
 }
@@ -42,7 +99,9 @@ fn sdo(data: &[u8], request: bool, od: Option<&ObjectDictionary>) -> String {
     if request {
         match Cc::of(p[0]) {
             Cc::Abort => format!("abort {} {}", name(od, at), AbortCode(size)),
-            Cc::InitiateDownload if expedited => format!("write {} = {}", name(od, at), hex(&p[4..4 + exp_len])),
+            Cc::InitiateDownload if expedited => {
+                format!("write {} = {}", name(od, at), value_of(od, at, &p[4..4 + exp_len]))
+            }
             Cc::InitiateDownload => segmented("write"),
             Cc::InitiateUpload => format!("read {}", name(od, at)),
             Cc::UploadSegment => format!("upload segment request, toggle {}", (p[0] >> 4) & 1),
@@ -55,7 +114,9 @@ fn sdo(data: &[u8], request: bool, od: Option<&ObjectDictionary>) -> String {
         match Sc::of(p[0]) {
             Sc::Abort => format!("abort {} {}", name(od, at), AbortCode(size)),
             Sc::InitiateDownload => format!("write {} ok", name(od, at)),
-            Sc::InitiateUpload if expedited => format!("read {} = {}", name(od, at), hex(&p[4..4 + exp_len])),
+            Sc::InitiateUpload if expedited => {
+                format!("read {} = {}", name(od, at), value_of(od, at, &p[4..4 + exp_len]))
+            }
             Sc::InitiateUpload => segmented("read"),
             Sc::UploadSegment => format!("upload segment, {}", seg()),
             Sc::DownloadSegment => format!("download segment ok, toggle {}", (p[0] >> 4) & 1),
@@ -85,7 +146,10 @@ impl PdoMaps {
                         format!("{name} 0x{w:04X} ({})", crate::cia402::State::from_statusword(w as u16))
                     }
                     Some(w) if *o == objects::CONTROLWORD => format!("{name} 0x{w:04X}"),
-                    _ => format!("{name} {v}"),
+                    _ => match unit_of(*o) {
+                        Some(u) => format!("{name} {v} {u}"),
+                        None => format!("{name} {v}"),
+                    },
                 }
             })
             .collect();
@@ -154,8 +218,24 @@ mod tests {
         );
         assert_eq!(
             f(0x581, &[0x4B, 0xF6, 0x60, 0x01, 0x67, 0x01, 0, 0]),
-            "node 1 SDO reply: read 0x60F6:01 Current Regulator P-Gain = 67 01"
+            "node 1 SDO reply: read 0x60F6:01 Current Regulator P-Gain = 359 (67 01)"
         );
+        // Decoded by its type (UNSIGNED32), with its unit: 0x1388 little-endian is 5000 rpm.
+        assert_eq!(
+            f(0x601, &[0x23, 0x81, 0x60, 0x00, 0x88, 0x13, 0, 0]),
+            "node 1 SDO request: write 0x6081:00 Profile Velocity = 5000 rpm (88 13 00 00)"
+        );
+        assert_eq!(
+            f(0x581, &[0x4B, 0x41, 0x60, 0x00, 0x37, 0x06, 0, 0]),
+            "node 1 SDO reply: read 0x6041:00 Statusword = 0x0637 (37 06)"
+        );
+        // An object the dictionary does not have: the bytes.
+        assert_eq!(f(0x581, &[0x4B, 0x00, 0x50, 0x00, 0x37, 0x06, 0, 0]), "node 1 SDO reply: read 0x5000:00 = 37 06");
+        let n = |k| crate::canopen::NodeId::new(k).unwrap();
+        assert!(concerns(&Frame::internal(0x582, &[0; 8]), n(2)) && !concerns(&Frame::internal(0x582, &[0; 8]), n(3)));
+        assert!(concerns(&Frame::internal(0x000, &[0x80, 0x00]), n(3)), "NMT to all nodes");
+        assert!(!concerns(&Frame::internal(0x000, &[0x80, 0x02]), n(3)));
+        assert!(!concerns(&Frame::internal(0x080, &[]), n(3)), "SYNC is no node's");
         let abort = f(0x581, &[0x80, 0xF9, 0x60, 0x01, 0x31, 0x00, 0x09, 0x06]);
         assert!(abort.contains("abort 0x60F9:01") && abort.contains("too high"), "{abort}");
         assert_eq!(f(0x182, &[1, 2]), "node 2 TPDO1: 01 02");
@@ -166,7 +246,7 @@ mod tests {
             describe_with(&Frame::internal(0x182, &[0x37, 0x06, 0x00, 0x10, 0, 0, 0xBE, 0x0A]), Some(&od), &maps);
         assert_eq!(
             line,
-            "node 2 TPDO1: 37 06 00 10 00 00 BE 0A = Statusword 0x0637 (operation enabled), Position Actual Value 4096, Analog Input 1 2750"
+            "node 2 TPDO1: 37 06 00 10 00 00 BE 0A = Statusword 0x0637 (operation enabled), Position Actual Value 4096 counts, Analog Input 1 2750 mV"
         );
         // A frame that does not fit the mapping is shown raw.
         assert_eq!(describe_with(&Frame::internal(0x182, &[1]), Some(&od), &maps), "node 2 TPDO1: 01");

@@ -47,17 +47,24 @@ impl Emcy {
     }
 }
 
-impl fmt::Display for Emcy {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "node {} EMCY 0x{:04X} ({}), error register 0x{:02X}, manufacturer bytes {:02X?}",
-            self.node,
+impl Emcy {
+    /// What it says, without the node: `EMCY 0x8611 (following error), error register
+    /// 0x21, manufacturer bytes 73 17 00 00 00`.
+    pub fn what(&self) -> String {
+        let bytes: Vec<String> = self.manufacturer.iter().map(|b| format!("{b:02X}")).collect();
+        format!(
+            "EMCY 0x{:04X} ({}), error register 0x{:02X}, manufacturer bytes {}",
             self.code,
             self.description(),
             self.register,
-            self.manufacturer
+            bytes.join(" ")
         )
+    }
+}
+
+impl fmt::Display for Emcy {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "node {} {}", self.node, self.what())
     }
 }
 

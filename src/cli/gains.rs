@@ -64,13 +64,13 @@ pub fn run(args: &GainsArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     for r in rows.iter().filter(|r| !r.in_range) {
-        eprintln!("error: {}", describe_out_of_range(r));
+        super::diag::error(&describe_out_of_range(r));
     }
     for f in check.failures() {
-        eprintln!("error: the gain check: {f}");
+        super::diag::error(&format!("the gain check: {f}"));
     }
-    eprintln!(
-        "error: nothing would be written to a drive: a gain is never clamped, and a gain set the drive's simulated loops refuse is not commissioned (morphd commission --accept-unchecked-gains overrides the check)."
+    super::diag::error(
+        "nothing would be written to a drive: a gain is never clamped, and a gain set the drive's simulated loops refuse is not commissioned (morphd commission --accept-unchecked-gains overrides the check).",
     );
     Ok(super::exit::exit(super::exit::GAINS_REFUSED))
 }

@@ -24,6 +24,7 @@ pub mod bench;
 pub mod bus_arg;
 pub mod commission;
 pub mod demo;
+pub mod diag;
 pub mod exit;
 pub mod gains;
 pub mod monitor;

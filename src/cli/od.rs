@@ -133,7 +133,7 @@ fn show(file: &Path, at: &str) -> anyhow::Result<ExitCode> {
     let (index, sub) = parse_at(at)?;
     let Loaded { od, warnings } = eds::load_checked(file)?;
     for w in &warnings {
-        eprintln!("{w}");
+        super::diag::bare(super::diag::Level::Warning, &w.to_string());
     }
     let Some(object) = od.object(index) else {
         anyhow::bail!("{}: object 0x{index:04X} is not in the file ({} objects)", file.display(), od.objects.len());

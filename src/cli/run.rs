@@ -142,8 +142,8 @@ pub async fn serve(
 pub fn recording_summary(c: &crate::daemon::recorder::Counts) -> String {
     let kernel_drops = c.kernel_drops;
     let mut line = format!(
-        "recording closed: {} of {} frames written, {} feedback rows, {} setpoint rows",
-        c.frames_written, c.frames_received, c.feedback_rows, c.setpoint_rows
+        "recording closed: {} of {} frames written, {} feedback rows, {} setpoint rows, {} events",
+        c.frames_written, c.frames_received, c.feedback_rows, c.setpoint_rows, c.event_rows
     );
     if c.failed {
         line += "; STOPPED early: a write failed (disk full?), the files end at the last whole line (see the log)";
@@ -227,6 +227,7 @@ mod tests {
             frames_written: 100,
             feedback_rows: 40,
             setpoint_rows: 2,
+            event_rows: 5,
             kernel_drops: 0,
             failed: false,
         };

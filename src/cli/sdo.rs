@@ -152,7 +152,7 @@ pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {
                     }
                     Some(e) => h.write_entry(node, e, &v).await?,
                     None => {
-                        eprintln!("note: {at} is not in the EDS: only its type ({t}) was checked");
+                        super::diag::note(&format!("{at} is not in the EDS: only its type ({t}) was checked"));
                         if args.block {
                             h.download_block(node, at, v.to_bytes(t)?).await?;
                         } else {

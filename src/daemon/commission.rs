@@ -139,6 +139,19 @@ impl Report {
     }
 }
 
+impl fmt::Display for Outcome {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Outcome::Ok => f.write_str("ok"),
+            Outcome::Absent(s) => write!(f, "ABSENT: {s}"),
+            Outcome::WrongIdentity(s) => write!(f, "WRONG IDENTITY: {s}"),
+            Outcome::Failed(e) => write!(f, "FAILED: {e}"),
+            Outcome::GainsRefused(r) => write!(f, "REFUSED BY THE GAIN CHECK, nothing written: {}", r.join("; ")),
+            Outcome::Interrupted(s) => write!(f, "INTERRUPTED: {s}"),
+        }
+    }
+}
+
 impl fmt::Display for Report {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
@@ -147,16 +160,7 @@ impl fmt::Display for Report {
             "node", "name", "written", "unchanged", "verified", "stored"
         )?;
         for d in &self.drives {
-            let result = match &d.outcome {
-                Outcome::Ok => "ok".to_string(),
-                Outcome::Absent(s) => format!("ABSENT: {s}"),
-                Outcome::WrongIdentity(s) => format!("WRONG IDENTITY: {s}"),
-                Outcome::Failed(e) => format!("FAILED: {e}"),
-                Outcome::GainsRefused(f) => {
-                    format!("REFUSED BY THE GAIN CHECK, nothing written: {}", f.join("; "))
-                }
-                Outcome::Interrupted(s) => format!("INTERRUPTED: {s}"),
-            };
+            let result = d.outcome.to_string();
             writeln!(
                 f,
                 "{:<5} {:<8} {:>7} {:>9} {:>8} {:<6} {result}",
@@ -576,9 +580,34 @@ pub async fn commission(
                 dcf: None,
             };
             let mut job = Job { h: &h, od: &od, node: p.node, report, first_round_trip };
-            if let Err(outcome) = job.run(&p, &config, &opts).await {
-                tracing::error!(node = %p.node, drive = %p.name, "commissioning failed: {outcome:?}");
-                job.report.outcome = outcome;
+            let t0 = tokio::time::Instant::now();
+            tracing::info!(node = %p.node, drive = %p.name, "node {} ({}): commissioning", p.node, p.name);
+            match job.run(&p, &config, &opts).await {
+                Err(outcome @ Outcome::Interrupted(_)) => {
+                    // Said once, by the report; the log says where it stood.
+                    let (w, n, name) = (job.report.written, p.node, &p.name);
+                    tracing::warn!(node = %n, drive = %name, "node {n} ({name}): commissioning interrupted after {w} write(s)");
+                    job.report.outcome = outcome;
+                }
+                Err(outcome) => {
+                    tracing::error!(node = %p.node, drive = %p.name, "node {} ({}): commissioning: {outcome}", p.node, p.name);
+                    job.report.outcome = outcome;
+                }
+                Ok(()) => {
+                    let r = &job.report;
+                    tracing::info!(
+                        node = %p.node,
+                        drive = %p.name,
+                        "node {} ({}): commissioned in {} ms: {} written, {} unchanged, {} verified{}",
+                        p.node,
+                        p.name,
+                        t0.elapsed().as_millis(),
+                        r.written,
+                        r.unchanged,
+                        r.verified,
+                        if r.stored { ", stored" } else { "" }
+                    );
+                }
             }
             job.report
         })

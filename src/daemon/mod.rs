@@ -3,6 +3,7 @@
 
 pub mod commission;
 pub mod core;
+pub mod events;
 pub mod feedback;
 pub mod flight_cases;
 pub mod history;

@@ -16,6 +16,12 @@ use crate::bus::{TapFrame, Tapped};
 pub const CANDUMP_FILE: &str = "bus.log";
 pub const FEEDBACK_FILE: &str = "feedback.csv";
 pub const SETPOINT_FILE: &str = "setpoints.csv";
+/// One JSON object per line (`daemon::events::Event`): faults with their cause, E-stops
+/// and who sent them, mode changes, set-points with their flight case, refusals.
+pub const EVENTS_FILE: &str = "events.jsonl";
+/// The message of the last line of a recording that was closed (`Recorder::finish`); a
+/// recording without it was cut short (the daemon killed, a write failed).
+pub const CLOSED_MESSAGE: &str = "recording closed";
 pub const FEEDBACK_HEADER: &str = "t_s,node,statusword,position_counts,position_mm,lvdt_mv,lvdt_mm";
 /// `t_s,mode,dy1_mm..dyN_mm,target1_mm..targetN_mm` for N drives.
 pub fn setpoint_header(drives: usize) -> String {
@@ -36,6 +42,7 @@ pub struct Counts {
     pub frames_written: u64,
     pub feedback_rows: u64,
     pub setpoint_rows: u64,
+    pub event_rows: u64,
     /// Frames the kernel dropped on the bus before morphd read them (`SO_RXQ_OVFL`):
     /// they are in no count above, and the recording is incomplete when this is not 0.
     pub kernel_drops: u64,
@@ -113,9 +120,12 @@ pub struct Recorder {
     candump: LineFile,
     feedback: LineFile,
     setpoints: LineFile,
+    events: LineFile,
     pub counts: Counts,
     /// Why recording stopped (the first failed write), if it did.
     failed: Option<String>,
+    /// The latest time written (seconds since supervision started).
+    last_t_s: f64,
 }
 
 impl Recorder {
@@ -131,8 +141,10 @@ impl Recorder {
             candump: LineFile::create(&dir.join(CANDUMP_FILE))?,
             feedback,
             setpoints,
+            events: LineFile::create(&dir.join(EVENTS_FILE))?,
             counts: Counts::default(),
             failed: None,
+            last_t_s: 0.0,
         };
         // The folder must take a write now: a recording that cannot start is an error.
         r.feedback.flush()?;
@@ -155,6 +167,7 @@ impl Recorder {
         // The headers are not rows.
         self.counts.feedback_rows = self.feedback.lines.saturating_sub(1);
         self.counts.setpoint_rows = self.setpoints.lines.saturating_sub(1);
+        self.counts.event_rows = self.events.lines;
         self.counts.failed = self.failed.is_some();
     }
 
@@ -163,7 +176,7 @@ impl Recorder {
         if self.failed.is_some() {
             return;
         }
-        for f in [&mut self.candump, &mut self.feedback, &mut self.setpoints] {
+        for f in [&mut self.candump, &mut self.feedback, &mut self.setpoints, &mut self.events] {
             let _ = f.flush();
         }
         let text = format!(
@@ -203,6 +216,7 @@ impl Recorder {
         if self.failed.is_some() {
             return;
         }
+        self.last_t_s = self.last_t_s.max(t_s);
         let row = format!(
             "{t_s:.4},{},{},{},{:.5},{},{:.5}",
             f.node, f.statusword, f.position_counts, f.position_mm, f.lvdt_mv, f.lvdt_mm
@@ -222,6 +236,17 @@ impl Recorder {
         // Written through at once: a setpoint row is never lost to a crash (kill -9).
         let r = self.setpoints.line(&row).and_then(|()| self.setpoints.flush());
         self.written(SETPOINT_FILE, r);
+    }
+
+    /// An event, written through at once as a set-point is (a crash loses none).
+    pub fn event(&mut self, e: &crate::daemon::events::Event) {
+        if self.failed.is_some() {
+            return;
+        }
+        self.last_t_s = self.last_t_s.max(e.t_s);
+        let line = serde_json::to_string(e).expect("an event serialises");
+        let r = self.events.line(&line).and_then(|()| self.events.flush());
+        self.written(EVENTS_FILE, r);
     }
 
     /// Writes out the batched feedback and bus.log lines. The supervisor calls it once
@@ -255,6 +280,20 @@ impl Recorder {
             };
             let r = f.flush();
             self.written(what, r);
+        }
+        if self.failed.is_none() {
+            // The closing line: what a report checks to tell a whole recording from one
+            // cut short.
+            let c = self.counts;
+            let mut e = crate::daemon::events::Event::info(
+                crate::daemon::events::Kind::Service,
+                format!(
+                    "{CLOSED_MESSAGE}: {} of {} frames written, {} feedback rows, {} setpoint rows",
+                    c.frames_written, c.frames_received, c.feedback_rows, c.setpoint_rows
+                ),
+            );
+            e.t_s = self.last_t_s;
+            self.event(&e);
         }
         self.counts
     }

@@ -17,6 +17,20 @@ pub enum Request {
     Rereference,
 }
 
+impl Request {
+    /// What was asked, for the event log: "set-point [0.5, 0.5] mm", "mode homing".
+    pub fn describe(&self) -> String {
+        match self {
+            Request::Setpoint(dy) => format!("set-point {dy:?} mm"),
+            Request::FlightCase(id) => format!("flight case {id}"),
+            Request::Mode(m) => format!("mode {m}"),
+            Request::Estop => "E-stop".into(),
+            Request::Reset => "reset".into(),
+            Request::Rereference => "re-reference".into(),
+        }
+    }
+}
+
 /// Why a request was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Refusal {

@@ -103,19 +103,11 @@ pub struct Status {
     pub bus: BusStatus,
     pub counters: Counters,
     pub drives: Vec<DriveStatus>,
-    /// The latest events, newest last.
+    /// The latest events as lines (`[t s] message`), newest last.
     pub log: Vec<String>,
+    /// The same latest events with their fields (severity, kind, nodes, code, ...).
+    pub events: Vec<crate::daemon::events::Event>,
     pub recording: Option<Counts>,
 }
 
 pub const LOG_LINES: usize = 50;
-
-impl Status {
-    pub fn log(&mut self, line: String) {
-        tracing::info!("{line}");
-        self.log.push(line);
-        if self.log.len() > LOG_LINES {
-            self.log.remove(0);
-        }
-    }
-}

@@ -14,6 +14,7 @@ use tokio::time::Instant;
 
 use super::commission::{Options, commission};
 use super::core::{Action, Admitted, Core, Job, JobFailure};
+use super::events::{Event, Kind};
 use super::feedback::FeedbackDecoder;
 use super::flight_cases::FlightCaseTable;
 use super::history::{self, History, Sample};
@@ -44,7 +45,7 @@ pub struct ShutdownReport {
 /// The handle the API and the CLI use.
 #[derive(Debug, Clone)]
 pub struct SupervisorHandle {
-    tx: mpsc::UnboundedSender<(Request, Reply)>,
+    tx: mpsc::UnboundedSender<(Request, Option<String>, Reply)>,
     shutdown: mpsc::UnboundedSender<oneshot::Sender<ShutdownReport>>,
     pub status: Arc<Mutex<Status>>,
     pub table: Arc<FlightCaseTable>,
@@ -60,8 +61,14 @@ pub struct SupervisorHandle {
 impl SupervisorHandle {
     /// Sends a request; `Ok` carries the mode once it was taken (a job's: once it ended).
     pub async fn request(&self, r: Request) -> Result<Mode, Refusal> {
+        self.request_from(r, None).await
+    }
+
+    /// A request with who sent it (an API client's address and user agent), for the
+    /// event log: an E-stop says who pressed it.
+    pub async fn request_from(&self, r: Request, source: Option<String>) -> Result<Mode, Refusal> {
         let (tx, rx) = oneshot::channel();
-        self.tx.send((r, tx)).map_err(|_| Refusal::Stopped)?;
+        self.tx.send((r, source, tx)).map_err(|_| Refusal::Stopped)?;
         rx.await.map_err(|_| Refusal::Stopped)?
     }
 
@@ -275,7 +282,7 @@ pub async fn start(
     if opts.wait_for_reset {
         core.wait_for_reset();
     } else {
-        core.log("supervision started: drives in operation enabled, SYNC running".into());
+        core.note(Event::info(Kind::Service, "supervision started: drives in operation enabled, SYNC running"));
     }
     let status = Arc::new(Mutex::new(core.status()));
     let (tx, rx) = mpsc::unbounded_channel();
@@ -352,7 +359,7 @@ impl Shell {
             && !self.recording_failure_noted
         {
             self.recording_failure_noted = true;
-            self.core.log(why.to_string());
+            self.core.note(Event::error(Kind::Service, why));
         }
     }
 
@@ -364,14 +371,14 @@ impl Shell {
         if open != self.gate_open {
             self.gate_open = open;
             if self.h.set_power_gate(open).is_err() {
-                self.core.log("the bus driver has stopped: the power gate could not be set".into());
+                self.core.note(Event::error(Kind::Bus, "the bus driver has stopped: the power gate could not be set"));
             }
         }
         while let Some(action) = self.core.poll_action() {
             match action {
                 Action::Send(frames) => {
                     if let Err(e) = self.h.send(frames).await {
-                        self.core.log(format!("frames could not be sent: {e}"));
+                        self.core.note(Event::error(Kind::Bus, format!("frames could not be sent: {e}")));
                     }
                 }
                 Action::Start(job) => {
@@ -391,7 +398,8 @@ impl Shell {
                 }
                 Action::Nmt(command, node) => {
                     if let Err(e) = self.h.nmt(command, Some(node)).await {
-                        self.core.log(format!("NMT {command:?} to node {node} could not be sent: {e}"));
+                        let text = format!("NMT {command} to node {node} could not be sent: {e}");
+                        self.core.note(Event::error(Kind::Bus, text).node(node));
                     }
                 }
                 Action::QuickStopBySdo(nodes) => {
@@ -405,6 +413,11 @@ impl Shell {
                 Action::RecordFeedback { t_s, feedback } => {
                     if let Some(r) = self.recorder.as_mut() {
                         r.feedback(t_s, &feedback);
+                    }
+                }
+                Action::RecordEvent(e) => {
+                    if let Some(r) = self.recorder.as_mut() {
+                        r.event(&e);
                     }
                 }
                 Action::RecordSetpoint { t_s, mode, desired, targets } => {
@@ -423,8 +436,8 @@ impl Shell {
     /// The reply goes after the actions ran and the status is published: whoever hears
     /// "done" and then reads the status sees what the request did (and an E-stop's
     /// frames are on the bus when its reply is).
-    async fn request(&mut self, r: Request, reply: Reply) {
-        let result = self.core.handle_request(r, now());
+    async fn request(&mut self, r: Request, source: Option<String>, reply: Reply) {
+        let result = self.core.handle_request_from(r, source, now());
         self.drain().await;
         match result {
             Ok(Admitted::Done) => {
@@ -478,7 +491,7 @@ impl Shell {
     async fn run(
         mut self,
         mut events: mpsc::UnboundedReceiver<MasterEvent>,
-        mut requests: mpsc::UnboundedReceiver<(Request, Reply)>,
+        mut requests: mpsc::UnboundedReceiver<(Request, Option<String>, Reply)>,
         mut shutdown: mpsc::UnboundedReceiver<oneshot::Sender<ShutdownReport>>,
         mut tap: Option<mpsc::UnboundedReceiver<Tapped>>,
         mut jobs: mpsc::UnboundedReceiver<Result<(), JobFailure>>,
@@ -501,7 +514,7 @@ impl Shell {
                     None => return,
                 },
                 r = requests.recv(), if requests_open => match r {
-                    Some((r, reply)) => self.request(r, reply).await,
+                    Some((r, source, reply)) => self.request(r, source, reply).await,
                     None => requests_open = false,
                 },
                 Some((node, result)) = stops.recv() => {

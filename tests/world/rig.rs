@@ -371,7 +371,7 @@ impl World {
                         ));
                     }
                 }
-                Action::RecordFeedback { .. } | Action::RecordSetpoint { .. } => {}
+                Action::RecordFeedback { .. } | Action::RecordSetpoint { .. } | Action::RecordEvent(_) => {}
             }
         }
     }

@@ -11,6 +11,7 @@
 //! whatever fault already stands.
 
 use super::Core;
+use crate::daemon::events::{Event, Kind};
 
 /// Measured positions may exceed the neighbour limit by this much (the LVDT-free
 /// encoder positions of two drives mid-profile) before it is a fault.
@@ -76,7 +77,7 @@ impl Core {
         if self.drives[i].fault.is_none() {
             self.fault(node, text.clone());
         } else {
-            self.log(format!("node {node}: {text}"));
+            self.note(Event::warn(Kind::Fault, format!("node {node}: {text}")).node(node));
         }
         if self.stopping[i].is_none() {
             self.quick_stop(&[node], &text);

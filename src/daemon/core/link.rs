@@ -9,6 +9,7 @@ use std::time::Instant;
 
 use super::{Core, Job};
 use crate::canopen::master::LinkEvent;
+use crate::daemon::events::{Event, Kind, Severity};
 use crate::daemon::request::Refusal;
 use crate::daemon::status::{Mode, describe_link};
 
@@ -32,7 +33,12 @@ impl Core {
     }
 
     pub(super) fn link_event(&mut self, ev: LinkEvent, now: Instant) {
-        self.log(describe_link(&ev));
+        let severity = match &ev {
+            LinkEvent::Down { .. } => Severity::Error,
+            LinkEvent::Up { .. } => Severity::Warn,
+            LinkEvent::KernelDrops { .. } => Severity::Warn,
+        };
+        self.note(Event::new(severity, Kind::Bus, describe_link(&ev)));
         match ev {
             LinkEvent::Down { bus, reason } => {
                 self.bus.name = bus;
@@ -71,7 +77,13 @@ impl Core {
                 self.mode = Mode::Estop;
                 if self.job.is_none() {
                     let nodes: Vec<_> = std::mem::take(&mut self.needs_commission).into_iter().collect();
-                    self.log("re-commissioning every drive after the bus outage; POST /api/reset enables them".into());
+                    self.note(
+                        Event::warn(
+                            Kind::Job,
+                            "re-commissioning every drive after the bus outage; POST /api/reset enables them",
+                        )
+                        .nodes(&nodes),
+                    );
                     self.start(Job::Recommission(nodes));
                 }
                 self.watch.restart(now);

@@ -6,6 +6,7 @@
 //! `daemon::supervisor` executes its actions.
 
 pub mod budget;
+mod emcy;
 mod foreign;
 pub mod handshake;
 pub mod host_loop;
@@ -20,6 +21,7 @@ use std::collections::{BTreeSet, VecDeque};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use super::events::{Event, Kind, Severity};
 use super::feedback::{Feedback, FeedbackDecoder};
 use super::flight_cases::FlightCaseTable;
 use super::recorder::Counts;
@@ -112,6 +114,8 @@ pub enum Action {
         desired: Vec<f64>,
         targets: Vec<f64>,
     },
+    /// An event for the recording's events.jsonl (already in the log and the status).
+    RecordEvent(Event),
 }
 
 /// A request taken: done now, or started as a job whose reply comes with its end.
@@ -152,6 +156,10 @@ pub struct Core {
     budget: budget::Budget,
     job: Option<Job>,
     log: VecDeque<String>,
+    /// The latest events, newest last (the status's `events`).
+    events: VecDeque<Event>,
+    /// EMCYs per node and code since the start or the last reset (storms told in sums).
+    emcy_seen: emcy::Tallies,
     recording: Option<Counts>,
     actions: VecDeque<Action>,
     t0: Instant,
@@ -233,6 +241,8 @@ impl Core {
             budget: budget::Budget::new(&config),
             job: None,
             log: VecDeque::new(),
+            events: VecDeque::new(),
+            emcy_seen: emcy::Tallies::new(),
             recording: None,
             actions: VecDeque::new(),
             t0: now,
@@ -276,6 +286,7 @@ impl Core {
                 })
                 .collect(),
             log: self.log.iter().cloned().collect(),
+            events: self.events.iter().cloned().collect(),
             recording: self.recording,
         }
     }
@@ -299,9 +310,10 @@ impl Core {
     /// operator's reset enables them.
     pub fn wait_for_reset(&mut self) {
         self.mode = Mode::Estop;
-        self.log(
-            "supervision started with the drives NOT enabled (--wait-for-reset): POST /api/reset enables them".into(),
-        );
+        self.note(Event::warn(
+            Kind::Service,
+            "supervision started with the drives NOT enabled (--wait-for-reset): POST /api/reset enables them",
+        ));
     }
 
     /// Whether a controlword that powers a drive may leave morphd now: never while an
@@ -320,15 +332,21 @@ impl Core {
         self.config.control.strategy == Strategy::HostCascade
     }
 
-    /// A line for the event log (the shell reports what failed on its side this way),
-    /// stamped with the seconds since supervision started (as `t_s` in the recording).
-    pub fn log(&mut self, line: String) {
-        tracing::info!("{line}");
-        let line = format!("[{:.3} s] {line}", self.t_s(self.now));
-        self.log.push_back(line);
+    /// An event (the shell reports what failed on its side this way too), stamped with
+    /// the seconds since supervision started (as `t_s` in the recording): to the
+    /// process's log at its level, to the status, and to the recording's events.jsonl.
+    pub fn note(&mut self, mut e: Event) {
+        e.t_s = self.t_s(self.now);
+        e.trace();
+        self.log.push_back(e.line());
         while self.log.len() > LOG_LINES {
             self.log.pop_front();
         }
+        self.events.push_back(e.clone());
+        while self.events.len() > LOG_LINES {
+            self.events.pop_front();
+        }
+        self.actions.push_back(Action::RecordEvent(e));
     }
 
     pub fn set_recording(&mut self, counts: Option<Counts>) {
@@ -437,6 +455,7 @@ impl Core {
             return;
         }
         let hold = self.host_loop_active();
+        let (mut held, mut stale) = (Vec::new(), Vec::new());
         for lateness in found {
             match lateness {
                 Lateness::Overdue { index, behind } => {
@@ -458,17 +477,35 @@ impl Core {
                     let node = self.drives[index].node;
                     let frames = self.frames(cw::ENABLE_OPERATION_CMD, &vec![0; self.drives.len()], Some(&[node]));
                     self.actions.push_back(Action::Send(frames));
-                    self.log(format!("node {node}: feedback TPDO late ({} ms): holding", behind.as_millis()));
+                    held.push((node, behind));
                 }
-                Lateness::Late { index, behind } => {
-                    let node = self.drives[index].node;
-                    self.log(format!("node {node}: feedback TPDO late ({} ms): values stale", behind.as_millis()));
-                }
+                Lateness::Late { index, behind } => stale.push((self.drives[index].node, behind)),
             }
+        }
+        // One line per stall, naming every drive it concerns.
+        for (list, what) in [(held, "holding"), (stale, "values stale")] {
+            if list.is_empty() {
+                continue;
+            }
+            let nodes: Vec<NodeId> = list.iter().map(|(n, _)| *n).collect();
+            let ms = list.iter().map(|(_, b)| b.as_millis()).max().unwrap_or(0);
+            let names: Vec<String> = nodes.iter().map(ToString::to_string).collect();
+            self.note(
+                Event::info(
+                    Kind::Drive,
+                    format!("node(s) {}: feedback TPDO late (up to {ms} ms): {what}", names.join(",")),
+                )
+                .nodes(&nodes),
+            );
         }
     }
 
     fn quick_stop(&mut self, nodes: &[NodeId], why: &str) {
+        self.quick_stop_noted(nodes, why, Event::warn(Kind::Stop, String::new()));
+    }
+
+    /// A quick stop, said by `template` (its kind and source) with the nodes and why.
+    fn quick_stop_noted(&mut self, nodes: &[NodeId], why: &str, template: Event) {
         if !self.bus.up {
             // Nothing can be sent: the stop goes out when the bus is back (`link_event`).
             self.forget_set_points(nodes);
@@ -479,11 +516,12 @@ impl Core {
                 }
             }
             let list: Vec<String> = nodes.iter().map(ToString::to_string).collect();
-            return self.log(format!(
+            let text = format!(
                 "quick stop on node(s) {} NOT sent ({why}): bus {} is down; it goes out when the bus is back",
                 list.join(","),
                 self.bus.name
-            ));
+            );
+            return self.note(Event { severity: Severity::Error, message: text, ..template }.nodes(nodes));
         }
         let mut frames =
             self.rpdo_frames(cw::QUICK_STOP_CMD | cw::SWITCH_ON | cw::ENABLE_OPERATION, &self.sent, Some(nodes));
@@ -491,7 +529,8 @@ impl Core {
         self.actions.push_back(Action::Send(frames));
         self.forget_set_points(nodes);
         let list: Vec<String> = nodes.iter().map(ToString::to_string).collect();
-        self.log(format!("quick stop on node(s) {}: {why}", list.join(",")));
+        let text = format!("quick stop on node(s) {}: {why}", list.join(","));
+        self.note(Event { message: text, ..template }.nodes(nodes));
         // A drive outside NMT operational ignores its RPDOs: the controlword goes by SDO
         // too, at once; any other not seen stopping within a SYNC period gets it too.
         let now = self.now;
@@ -533,7 +572,8 @@ impl Core {
         }
         if !by_sdo.is_empty() {
             let list: Vec<String> = by_sdo.iter().map(ToString::to_string).collect();
-            self.log(format!("node(s) {} not seen stopping: quick stop by SDO", list.join(",")));
+            let text = format!("node(s) {} not seen stopping: quick stop by SDO", list.join(","));
+            self.note(Event::warn(Kind::Stop, text).nodes(&by_sdo));
             self.actions.push_back(Action::QuickStopBySdo(by_sdo));
         }
     }
@@ -545,14 +585,20 @@ impl Core {
             Ok(word) if stop_confirmed_by(State::from_statusword(word)) => {
                 self.stopping[i] = None;
                 self.drives[i].stop_unconfirmed = false;
-                self.log(format!("node {node}: stop confirmed over SDO (statusword 0x{word:04X})"));
+                self.note(
+                    Event::info(Kind::Stop, format!("node {node}: stop confirmed over SDO (statusword 0x{word:04X})"))
+                        .node(node),
+                );
             }
             Ok(word) => {
-                self.log(format!("node {node} did not confirm the quick stop: statusword 0x{word:04X}"));
+                let text = format!("node {node} did not confirm the quick stop: statusword 0x{word:04X}");
+                self.note(Event::warn(Kind::Stop, text).node(node));
                 self.retry_sdo_stop(i);
             }
             Err(e) => {
-                self.log(format!("node {node} did not confirm the quick stop: {e}"));
+                self.note(
+                    Event::warn(Kind::Stop, format!("node {node} did not confirm the quick stop: {e}")).node(node),
+                );
                 self.retry_sdo_stop(i);
             }
         }
@@ -565,9 +611,10 @@ impl Core {
         let node = self.drives[i].node;
         let Some((sent, attempts)) = self.stopping[i] else { return };
         if attempts >= SDO_STOP_ATTEMPTS {
-            return self.log(format!(
+            let text = format!(
                 "node {node}: quick stop NOT confirmed after {attempts} SDO attempts: check the drive (its own watch of the master's heartbeat is the last stop)"
-            ));
+            );
+            return self.note(Event::error(Kind::Stop, text).node(node));
         }
         self.stopping[i] = Some((sent, attempts + 1));
         self.actions.push_back(Action::Nmt(crate::canopen::nmt::NmtCommand::PreOperational, node));
@@ -589,21 +636,41 @@ impl Core {
         }
     }
 
-    /// E-stop: a quick stop on every drive, and a running job stops at once.
+    /// E-stop: a quick stop on every drive, and a running job stops at once. Already in
+    /// E-stop (a second drive's fault, say), the stop goes out again, said at INFO: the
+    /// journal's warnings hold one line per E-stop.
     fn estop(&mut self, why: &str) {
+        let kind = if self.mode == Mode::Estop { Event::info(Kind::Stop, "") } else { Event::warn(Kind::Estop, "") };
+        self.estop_noted(why, kind);
+    }
+
+    /// The operator's E-stop, and who sent it: always an E-stop event.
+    fn estop_from(&mut self, why: &str, source: Option<&str>) {
+        let mut template = Event::warn(Kind::Estop, "");
+        template.source = source.map(str::to_string);
+        self.estop_noted(why, template);
+    }
+
+    fn estop_noted(&mut self, why: &str, template: Event) {
         let all = self.all_nodes();
-        self.quick_stop(&all, why);
+        let template = template.mode(Mode::Estop);
+        self.quick_stop_noted(&all, why, template);
         self.mode = Mode::Estop;
         if let Some(job) = self.job.take() {
             if let Job::Reset { recommission, .. } | Job::Recommission(recommission) = &job {
                 self.needs_commission.extend(recommission.iter().copied());
             }
             self.actions.push_back(Action::Cancel);
-            self.log(format!("{} stopped by the E-stop", job.name()));
+            self.note(Event::warn(Kind::Job, format!("{} stopped by the E-stop", job.name())).mode(Mode::Estop));
         }
     }
 
     fn fault(&mut self, node: NodeId, text: String) {
+        self.fault_coded(node, text, None);
+    }
+
+    /// A fault with an EMCY error code (the log's and the recording's `code`).
+    fn fault_coded(&mut self, node: NodeId, text: String, code: Option<u32>) {
         let Some(i) = self.index_of(node) else { return };
         // The first fault is the cause; later ones (the CiA 402 fault bit that follows an
         // EMCY, say) are logged but do not replace it.
@@ -611,7 +678,8 @@ impl Core {
         if first {
             self.drives[i].fault = Some(text.clone());
         }
-        self.log(format!("node {node}: {text}"));
+        let severity = if first { Severity::Error } else { Severity::Warn };
+        self.note(Event::new(severity, Kind::Fault, format!("node {node}: {text}")).node(node).code_opt(code));
         if !first {
             return;
         }
@@ -651,7 +719,9 @@ impl Core {
             MasterEvent::Heartbeat(HeartbeatEvent::BootUp(node)) => {
                 let Some(i) = self.index_of(node) else {
                     // Another device on the bus: none of ours to commission.
-                    return self.log(format!("node {node} (not a configured drive) booted"));
+                    return self.note(
+                        Event::warn(Kind::Drive, format!("node {node} (not a configured drive) booted")).node(node),
+                    );
                 };
                 self.needs_commission.insert(node);
                 self.unreferenced.insert(node);
@@ -662,19 +732,22 @@ impl Core {
                         .into(),
                 );
             }
-            MasterEvent::Heartbeat(HeartbeatEvent::Recovered(node)) => self.log(format!("node {node}: heartbeat back")),
-            MasterEvent::Heartbeat(HeartbeatEvent::Malformed { node, data }) => {
-                self.log(format!("node {node}: malformed heartbeat {data:02X?}"))
+            MasterEvent::Heartbeat(HeartbeatEvent::Recovered(node)) => {
+                self.note(Event::info(Kind::Drive, format!("node {node}: heartbeat back")).node(node))
             }
-            MasterEvent::Emcy(e) if e.is_reset() => {
-                self.counters.emcy += 1;
-                self.log(e.to_string())
+            MasterEvent::Heartbeat(HeartbeatEvent::Malformed { node, data }) => {
+                let bytes: Vec<String> = data.iter().map(|b| format!("{b:02X}")).collect();
+                let text = format!("node {node}: malformed heartbeat [{}]", bytes.join(" "));
+                self.note(Event::warn(Kind::Drive, text).node(node))
             }
             MasterEvent::Emcy(e) => {
                 self.counters.emcy += 1;
-                self.fault(e.node, e.to_string())
+                self.emcy(e, now)
             }
-            MasterEvent::BadEmcy(e) => self.log(e.to_string()),
+            MasterEvent::BadEmcy(e) => {
+                let node = e.node;
+                self.note(Event::warn(Kind::Drive, e.to_string()).node(node))
+            }
             MasterEvent::Link(ev) => self.link_event(ev, now),
             MasterEvent::Sdo { .. } | MasterEvent::Other(_) => {}
         }
@@ -685,7 +758,9 @@ impl Core {
     /// next reset, and its position zero is not trusted. Said once, not per frame.
     fn foreign_mapping(&mut self, frame: &Frame, error: String) {
         let node = crate::canopen::cob::classify(frame.id());
-        let crate::canopen::cob::CobKind::Tpdo(_, node) = node else { return self.log(error) };
+        let crate::canopen::cob::CobKind::Tpdo(_, node) = node else {
+            return self.note(Event::warn(Kind::Drive, error));
+        };
         if self.index_of(node).is_none() || self.needs_commission.contains(&node) {
             return;
         }
@@ -739,22 +814,45 @@ impl Core {
 
     /// A request, at `now`. E-stop is taken in every mode and stops a running job.
     pub fn handle_request(&mut self, r: Request, now: Instant) -> Result<Admitted, Refusal> {
+        self.handle_request_from(r, None, now)
+    }
+
+    /// A request and who sent it (for the event log); a refusal is an event too.
+    pub fn handle_request_from(
+        &mut self,
+        r: Request,
+        source: Option<String>,
+        now: Instant,
+    ) -> Result<Admitted, Refusal> {
         let moves = matches!(r, Request::Setpoint(_) | Request::FlightCase(_));
-        let result = self.take_request(r, now);
+        let what = r.describe();
+        let result = self.take_request(r, source.as_deref(), now);
         if moves {
             match result {
                 Ok(_) => self.counters.setpoints_accepted += 1,
                 Err(_) => self.counters.setpoints_refused += 1,
             }
         }
+        if let Err(e) = &result {
+            let severity = if matches!(e, Refusal::EstopNotSent { .. }) { Severity::Error } else { Severity::Info };
+            let mut ev = Event::new(severity, Kind::Refusal, format!("{what} refused: {e}")).mode(self.mode);
+            if let Some(s) = &source {
+                ev = ev.source(s.clone());
+            }
+            self.note(ev);
+        }
         result
     }
 
-    fn take_request(&mut self, r: Request, now: Instant) -> Result<Admitted, Refusal> {
+    fn take_request(&mut self, r: Request, source: Option<&str>, now: Instant) -> Result<Admitted, Refusal> {
         self.now = now;
         let mode = self.mode;
         if r == Request::Estop {
-            self.estop("E-stop by the operator");
+            let why = match source {
+                Some(s) => format!("E-stop by the operator ({s})"),
+                None => "E-stop by the operator".to_string(),
+            };
+            self.estop_from(&why, source);
             if !self.bus.up {
                 return Err(Refusal::EstopNotSent {
                     bus: self.bus.name.clone(),
@@ -777,7 +875,11 @@ impl Core {
                 Ok(Admitted::Started)
             }
             _ if mode == Mode::Estop => Err(Refusal::InEstop),
-            Request::Setpoint(dy) if mode == Mode::Manual => self.apply_setpoints(dy, now).map(|()| Admitted::Done),
+            Request::Setpoint(dy) if mode == Mode::Manual => {
+                self.apply_setpoints(dy.clone(), now)?;
+                self.note(Event::info(Kind::Setpoint, format!("set-point {dy:?} mm")).setpoint(&dy, None).mode(mode));
+                Ok(Admitted::Done)
+            }
             Request::Setpoint(_) => Err(Refusal::WrongMode { what: "setpoints", needed: Mode::Manual, actual: mode }),
             Request::FlightCase(id) if mode == Mode::FlightCase => {
                 let case = self
@@ -787,10 +889,11 @@ impl Core {
                     .ok_or_else(|| Refusal::UnknownFlightCase { id, table: self.table.source.clone() })?;
                 self.apply_setpoints(case.dy_mm.clone(), now)?;
                 self.flight_case = Some(id);
-                self.log(format!(
+                let text = format!(
                     "flight case {id}: Ma {}, alpha {} deg, delta {} deg -> {:?} mm",
                     case.mach, case.alpha_deg, case.delta_deg, case.dy_mm
-                ));
+                );
+                self.note(Event::info(Kind::Setpoint, text).setpoint(&case.dy_mm, Some(id)).mode(mode));
                 Ok(Admitted::Done)
             }
             Request::FlightCase(_) => {
@@ -803,7 +906,8 @@ impl Core {
                 // A set-point still waiting for the handshake is of the old zero: sent
                 // after the homing it would move the drives to it in the new frame.
                 if let Some(targets) = self.pending.take() {
-                    self.log(format!("set-point {targets:?} mm dropped by the homing before the drives took it"));
+                    let text = format!("set-point {targets:?} mm dropped by the homing before the drives took it");
+                    self.note(Event::warn(Kind::Setpoint, text).setpoint(&targets, None));
                 }
                 self.start(Job::Homing(self.all_nodes()));
                 Ok(Admitted::Started)
@@ -811,7 +915,7 @@ impl Core {
             Request::Mode(m) => {
                 self.mode = m;
                 self.flight_case = None;
-                self.log(format!("mode {m}"));
+                self.note(Event::info(Kind::Mode, format!("mode {m}")).mode(m));
                 Ok(Admitted::Done)
             }
         }
@@ -852,7 +956,10 @@ impl Core {
                     d.trim_at_limit = false;
                 }
                 self.trim = vec![0.0; self.config.drives.len()];
-                self.log("homing done: every actuator's present position is its zero (method 35)".into());
+                self.note(
+                    Event::info(Kind::Job, "homing done: every actuator's present position is its zero (method 35)")
+                        .mode(Mode::Manual),
+                );
                 Ok(())
             }
             (Job::Reset { recommission, .. }, Err(JobFailure::Commissioning(report))) => {
@@ -868,8 +975,9 @@ impl Core {
                 Err(Refusal::Failed(e))
             }
             (Job::Recommission(nodes), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
-                self.needs_commission.extend(nodes);
-                self.log(format!("re-commissioning after the bus outage failed; a reset tries again:\n{e}"));
+                self.needs_commission.extend(nodes.iter().copied());
+                let text = format!("re-commissioning after the bus outage failed; a reset tries again:\n{e}");
+                self.note(Event::error(Kind::Job, text).nodes(&nodes));
                 Err(Refusal::Failed(e))
             }
             (Job::Rereference(_), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
@@ -882,16 +990,18 @@ impl Core {
             }
             (Job::Recommission(nodes), Ok(())) => {
                 let list: Vec<String> = nodes.iter().map(ToString::to_string).collect();
-                self.log(format!(
+                let text = format!(
                     "re-commissioned node(s) {} after the bus outage; they stay disabled until POST /api/reset",
                     list.join(",")
-                ));
+                );
+                self.note(Event::info(Kind::Job, text).nodes(&nodes));
                 Ok(())
             }
             (Job::Reset { recommission, .. }, Ok(())) => {
                 if !recommission.is_empty() {
                     let list: Vec<String> = recommission.iter().map(ToString::to_string).collect();
-                    self.log(format!("re-commissioned node(s) {} after their reboot", list.join(",")));
+                    let text = format!("re-commissioned node(s) {} after their reboot", list.join(","));
+                    self.note(Event::info(Kind::Job, text).nodes(&recommission));
                 }
                 self.desired = None;
                 self.rejoin_set_points();
@@ -911,7 +1021,10 @@ impl Core {
                     d.target_mm = None;
                 }
                 self.watch.restart(now);
-                self.log("reset: drives enabled again, mode manual".into());
+                // Told what is left of an EMCY storm; a new one after the reset is a fault again.
+                self.tell_emcy_repeats(now + emcy::REPEAT_EVERY);
+                self.emcy_seen.clear();
+                self.note(Event::info(Kind::Job, "reset: drives enabled again, mode manual").mode(Mode::Manual));
                 Ok(())
             }
         }
@@ -922,6 +1035,7 @@ impl Core {
     pub fn handle_timeout(&mut self, now: Instant) {
         self.now = now;
         self.confirm_stops(now);
+        self.tell_emcy_repeats(now);
         self.watch_feedback(now);
         self.handshake_overdue(now);
         if now < self.next_tick {
@@ -961,7 +1075,8 @@ impl Core {
             self.drives[i].trim_at_limit = at_limit;
             if newly_at_limit {
                 let node = self.drives[i].node;
-                self.log(format!("node {node}: LVDT trim at its limit {max} mm"));
+                let text = format!("node {node}: LVDT trim at its limit {max} mm (supervision.lvdt_trim_max_mm)");
+                self.note(Event::warn(Kind::Drive, text).node(node));
             }
         }
         let cpm = self.config.mechanism.counts_per_mm();
@@ -974,18 +1089,19 @@ impl Core {
     pub fn begin_shutdown(&mut self) {
         self.shutting_down = true;
         let all = self.all_nodes();
-        self.quick_stop(&all, "shutdown");
+        self.quick_stop_noted(&all, "shutdown", Event::info(Kind::Stop, ""));
     }
 
     /// Shutdown, second half (after the drives had time to stop): power stages off.
     pub fn finish_shutdown(&mut self) {
         if !self.bus.up {
-            return self.log(format!("shutdown: bus {} is down: no stop or disable could be sent", self.bus.name));
+            let text = format!("shutdown: bus {} is down: no stop or disable could be sent", self.bus.name);
+            return self.note(Event::error(Kind::Service, text));
         }
         let mut frames = self.rpdo_frames(cw::DISABLE_VOLTAGE, &self.sent, None);
         frames.push(sync_frame());
         self.actions.push_back(Action::Send(frames));
-        self.log("shutdown: quick stop and disable sent".into());
+        self.note(Event::info(Kind::Service, "shutdown: quick stop and disable sent"));
     }
 
     /// After the shutdown: whether the stop reached the drives, said without claiming

@@ -14,6 +14,7 @@
 use super::{Core, Job};
 use crate::canopen::NodeId;
 use crate::cia402::State;
+use crate::daemon::events::{Event, Kind};
 use crate::daemon::request::Refusal;
 use crate::daemon::status::Mode;
 
@@ -69,7 +70,8 @@ impl Core {
             self.sent[i] = mm;
             self.drives[i].setpoint_mm = None;
             self.drives[i].target_mm = Some(mm);
-            self.log(format!("node {node}: re-referenced from its LVDT: position := {mm:.4} mm"));
+            let text = format!("node {node}: re-referenced from its LVDT: position := {mm:.4} mm");
+            self.note(Event::info(Kind::Job, text).node(node));
         }
     }
 
@@ -83,7 +85,8 @@ impl Core {
         let node = d.node;
         let off = pos - lvdt;
         if off.abs() <= tol {
-            self.log(format!("node {node}: reference checked: position - LVDT = {off:+.4} mm (tolerance {tol} mm)"));
+            let text = format!("node {node}: reference checked: position - LVDT = {off:+.4} mm (tolerance {tol} mm)");
+            self.note(Event::info(Kind::Drive, text).node(node));
         } else {
             self.unreferenced.insert(node);
             self.fault(

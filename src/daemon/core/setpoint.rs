@@ -8,6 +8,7 @@ use super::handshake::{Late, Step};
 use super::{Action, Core};
 use crate::canopen::NodeId;
 use crate::cia402::{controlword as cw, statusword as sw};
+use crate::daemon::events::{Event, Kind};
 use crate::daemon::request::Refusal;
 use crate::daemon::setpoints;
 
@@ -45,7 +46,8 @@ impl Core {
             self.new_set_point(targets.clone(), now);
         } else if let Some(old) = self.pending.replace(targets.clone()) {
             self.counters.setpoints_superseded += 1;
-            self.log(format!("set-point {old:?} mm superseded by {targets:?} mm before the drives took it"));
+            let text = format!("set-point {old:?} mm superseded by {targets:?} mm before the drives took it");
+            self.note(Event::warn(Kind::Setpoint, text).setpoint(&old, None));
         }
         let desired = self.desired.clone().unwrap_or_else(|| targets.clone());
         self.actions.push_back(Action::RecordSetpoint {
@@ -121,7 +123,8 @@ impl Core {
     /// RPDO that powers them) until a reset.
     pub(super) fn forget_set_points(&mut self, nodes: &[NodeId]) {
         if let Some(targets) = self.pending.take() {
-            self.log(format!("set-point {targets:?} mm dropped by the quick stop before the drives took it"));
+            let text = format!("set-point {targets:?} mm dropped by the quick stop before the drives took it");
+            self.note(Event::warn(Kind::Setpoint, text).setpoint(&targets, None));
         }
         self.desired = None;
         for &node in nodes {

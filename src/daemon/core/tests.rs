@@ -49,8 +49,9 @@ impl Bench {
         self.core.handle_request(r, self.t)
     }
 
+    /// The actions queued, less the events for the recording (`events()` has those).
     fn actions(&mut self) -> Vec<Action> {
-        std::iter::from_fn(|| self.core.poll_action()).collect()
+        std::iter::from_fn(|| self.core.poll_action()).filter(|a| !matches!(a, Action::RecordEvent(_))).collect()
     }
 
     /// The frames of every `Send` now queued.
@@ -732,7 +733,7 @@ fn host_cascade_holds_a_drive_whose_feedback_stops_then_quick_stops_after_the_li
             _ => assert!(holds.is_empty(), "after the E-stop nothing more is sent"),
         }
     }
-    assert!(b.core.status().log.iter().any(|l| l.contains("node 3: feedback TPDO late (20 ms): holding")));
+    assert!(b.core.status().log.iter().any(|l| l.contains("node(s) 3: feedback TPDO late (up to 20 ms): holding")));
 }
 
 #[test]
@@ -777,7 +778,11 @@ fn drive_position_late_feedback_is_stale_first_and_a_fault_only_after_the_drives
     let s = b.core.status();
     assert!(s.drives.iter().all(|d| d.fault.is_none()));
     assert!((s.drives[1].feedback_age_s.unwrap() - 0.2).abs() < 1e-9, "the age of the values is shown");
-    assert!(s.log.iter().any(|l| l.contains("node 2: feedback TPDO late (200 ms): values stale")), "{:?}", s.log);
+    assert!(
+        s.log.iter().any(|l| l.contains("node(s) 1,2,3,4: feedback TPDO late (up to 200 ms): values stale")),
+        "{:?}",
+        s.log
+    );
     // The others come back; drive 2 stays silent past the budget: a fault.
     for k in 1..11 {
         b.sync_period(k, 1, ENABLED_REACHED, 0.0);
