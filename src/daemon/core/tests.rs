@@ -1059,3 +1059,57 @@ fn an_estop_reaches_a_drive_in_nmt_stopped_through_pre_operational() {
     b.core.handle_job_done(Ok(()), b.t).unwrap();
     assert!(b.core.status().drives.iter().all(|d| !d.stop_unconfirmed), "the reset enabled them: nothing unconfirmed");
 }
+
+/// The events of the queue (`Action::RecordEvent`), in order; other actions dropped.
+fn events(b: &mut Bench) -> Vec<crate::daemon::events::Event> {
+    std::iter::from_fn(|| b.core.poll_action())
+        .filter_map(|a| if let Action::RecordEvent(e) = a { Some(e) } else { None })
+        .collect()
+}
+
+#[test]
+fn an_emcy_storm_is_one_fault_and_a_count_once_a_second() {
+    use crate::daemon::events::{Kind, Severity};
+    let emcy = MasterEvent::Emcy(Emcy { node: n(2), code: 0x8611, register: 0x21, manufacturer: [0; 5] });
+    let mut b = bench_with(|c| c.supervision.fault_reaction = FaultReaction::QuickStopFaulty);
+    events(&mut b);
+    for _ in 0..200 {
+        b.t += Duration::from_millis(2);
+        b.core.handle_event(emcy.clone(), b.t);
+    }
+    let e = events(&mut b);
+    let faults: Vec<_> = e.iter().filter(|e| e.kind == Kind::Fault).collect();
+    assert_eq!(faults.len(), 1, "200 EMCYs in 0.4 s: the fault once, no repeat line yet: {e:#?}");
+    assert_eq!((faults[0].severity, faults[0].code, faults[0].nodes.clone()), (Severity::Error, Some(0x8611), vec![2]));
+    assert_eq!(b.core.status().counters.emcy, 200, "every one counted");
+    // A second after the first: the repeats told in one line, then nothing until more come.
+    b.advance(Duration::from_millis(700));
+    // (No feedback in this bench: the late-feedback lines are not what is counted here.)
+    let e: Vec<_> = events(&mut b).into_iter().filter(|e| e.kind == Kind::Fault).collect();
+    assert_eq!(e.len(), 1, "{e:#?}");
+    assert!(e[0].message.contains("EMCY 0x8611 repeated 199 more time(s): 200 since"), "{}", e[0].message);
+    assert_eq!(e[0].severity, Severity::Warn);
+    b.advance(Duration::from_secs(5));
+    assert!(events(&mut b).iter().all(|e| e.code != Some(0x8611)), "nothing more to tell");
+}
+
+#[test]
+fn an_estop_is_one_warn_line_naming_every_drive_and_who_sent_it_and_a_refusal_is_an_event() {
+    use crate::daemon::events::{Kind, Severity};
+    let mut b = bench();
+    events(&mut b);
+    b.core.handle_request_from(Request::Estop, Some("10.0.0.7:51234, LabVIEW".into()), b.t).unwrap();
+    let e = events(&mut b);
+    assert_eq!(e.len(), 1, "one line for the E-stop and its quick stop: {e:#?}");
+    assert_eq!((e[0].kind, e[0].severity, e[0].nodes.clone()), (Kind::Estop, Severity::Warn, vec![1, 2, 3, 4]));
+    assert_eq!(e[0].source.as_deref(), Some("10.0.0.7:51234, LabVIEW"));
+    // A fault during the E-stop stops again, said at INFO (not a second E-stop line).
+    b.core.handle_event(MasterEvent::Emcy(Emcy { node: n(3), code: 0x8611, register: 0, manufacturer: [0; 5] }), b.t);
+    let e = events(&mut b);
+    assert!(e.iter().all(|e| e.kind != Kind::Estop), "{e:#?}");
+    assert!(e.iter().any(|e| e.kind == Kind::Fault && e.severity == Severity::Error && e.nodes == vec![3]), "{e:#?}");
+    assert_eq!(b.request(Request::Setpoint(vec![0.1; 4])), Err(Refusal::InEstop));
+    let e = events(&mut b);
+    assert_eq!((e[0].kind, e[0].severity), (Kind::Refusal, Severity::Info), "{e:#?}");
+    assert!(e[0].message.starts_with("set-point [0.1, 0.1, 0.1, 0.1] mm refused: in E-stop"), "{}", e[0].message);
+}
