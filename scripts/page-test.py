@@ -35,9 +35,9 @@ def check(cond, what):
     print(f"page-test: ok: {what}", flush=True)
 
 
-def start_demo(listen, env=None):
+def start_demo(listen, env=None, command=("demo",)):
     work = tempfile.mkdtemp(prefix="morphd-page-")
-    p = subprocess.Popen([MORPHD, "demo", "--listen", listen], cwd=work, stdout=subprocess.PIPE,
+    p = subprocess.Popen([MORPHD, *command, "--listen", listen], cwd=work, stdout=subprocess.PIPE,
                          stderr=subprocess.DEVNULL, text=True, env=env)
     t0 = time.time()
     for line in p.stdout:
@@ -107,6 +107,7 @@ class Page:
 
     def screenshot(self, name):
         import base64
+        time.sleep(0.3)  # the plots redraw at 5 Hz: the picture shows the state just checked
         data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
         path = os.path.join(OUT, name)
         with open(path, "wb") as f:
@@ -148,6 +149,17 @@ def main():
         check(page.eval(r"/\[\d+\.\d{3} s\]/.test($('log').textContent)"), "event log lines carry timestamps")
         check(page.eval("getComputedStyle(document.querySelector('header')).position") == "sticky",
               "the E-stop bar stays in view")
+        # Plots a crew can read: the y range follows the data (flight case 19 is 0.3-0.5 mm,
+        # the old fixed +-3 mm made it a few pixels), and holds the values shown.
+        page.wait("samples.length > 40 && plotRange.length === 4", 5, "the plots are drawn")
+        rng = page.eval("plotRange")
+        lvdt = page.eval("lastStatus.drives.map(d => d.lvdt_mm)")
+        for i, (lo, hi) in enumerate(rng):
+            check(0.2 - 1e-9 <= hi - lo < 1.0, f"drive {i + 1}'s plot spans {hi - lo:.3f} mm (autoscaled, >= 0.2 mm)")
+            check(lo <= lvdt[i] <= hi, f"drive {i + 1}'s LVDT {lvdt[i]} mm is inside its plot's range")
+        check(page.eval("$('case').value") == "19", "the flight-case selector shows the active case")
+        check("0.477" in page.eval("$('dy').value"), "manual dY is pre-filled with the present setpoints")
+        check("mode flight_case" in page.eval("$('history').textContent"), "the event history shows the mode change")
         page.screenshot("page-live.png")
 
         page.eval("$('estop').click()")
@@ -159,9 +171,20 @@ def main():
         check(not page.eval("/\\bok\\b|done \\(mode/.test($('msg').textContent)"), "no 'ok' while in E-stop")
         page.screenshot("page-estop.png")
 
-        page.eval("$('reset').click()")
+        check(page.eval("$('history').textContent.includes('E-stop by the operator')"),
+              "the event history has the E-stop")
+        # The reset from elsewhere (another console): the E-stop ended, its message goes.
+        urllib.request.urlopen(urllib.request.Request(url + "api/reset", data=b"{}", method="POST",
+                                                      headers={"content-type": "application/json"}))
         page.wait("$('mode').textContent === 'manual' && !$('estate').classList.contains('on')", 15,
                   "reset: manual, the E-stop state gone")
+        page.wait("!$('msg').textContent.includes('E-STOP')", 2, "the E-stop message cleared with its cause")
+        # A "done" never stands under a fault (checked on the page's own logic with the
+        # status as it is and one drive faulted: the demo has no fault to show).
+        page.eval("say('done (mode manual)', 'ok', 'done'); "
+                  "render(Object.assign({}, lastStatus, {drives: lastStatus.drives.map((d, i) => "
+                  "i === 1 ? Object.assign({}, d, {fault: 'EMCY 0x8611'}) : d)}))")
+        check(page.eval("$('msg').textContent") == "", "a green 'done' clears when a fault appears")
         page.eval("$('mode-flight_case').click()")
         page.wait("$('mode').textContent === 'flight_case'", 3, "flight-case mode")
         page.wait("$('case').options.length > 1", 3, "the flight-case table is offered")
@@ -198,15 +221,36 @@ def main():
         check(took <= 2.0, f"shown within 2 s ({took:.2f} s)")
         check(page.eval("getComputedStyle(document.querySelector('#drives')).color") == "rgb(153, 153, 153)",
               "the values are greyed")
+        page.mouse_click("estop")
+        page.wait("$('msg').textContent.includes('NOT delivered')", 3, "an E-stop to a dead daemon says NOT delivered")
         page.screenshot("page-lost.png")
 
         env = dict(os.environ, MORPHD_API_TOKEN="0123456789abcdef")
         demo, _ = start_demo(listen, env)
         page.wait("$('token-box').classList.contains('on') && document.body.dataset.live === 'false'", 15,
                   "with a token required the page asks for it and shows nothing as live")
+        page.eval("$('reset').click()")
+        page.wait("$('msg').textContent.includes('API token')", 3, "a request without the token says so")
         page.eval("$('token').value = '0123456789abcdef'; $('token-go').click()")
         page.wait("document.body.dataset.live === 'true' && !$('conn').classList.contains('on')", 10,
                   "with the token: live again, the banner cleared")
+        page.wait("$('msg').textContent === ''", 2, "the NOT delivered and token messages cleared with their causes")
+
+        # A service restart (run --wait-for-reset): the page says why it waits and shows the
+        # skin (LVDT and position) before anything is enabled.
+        demo.kill()
+        demo.wait()
+        demo, _ = start_demo(listen, env, ("run", "--bus", "mem", "--wait-for-reset"))
+        page.wait("document.body.dataset.live === 'true' && $('estate').textContent.includes('restarted')", 20,
+                  "after a restart: E-STOP, restarted, press Reset")
+        check("by the operator" not in page.eval("$('estate').textContent"), "not 'by the operator'")
+        page.wait("[...document.querySelectorAll('#drives tr')].every(r => /\\d\\.\\d{3}/.test(r.children[3].textContent))",
+                  10, "LVDT readings before the reset")
+        check(page.eval("[...document.querySelectorAll('#drives tr')].every(r => r.children[1].textContent.startsWith('switch on disabled'))"),
+              "from disabled drives")
+        page.screenshot("page-restarted.png")
+        page.eval("$('reset').click()")
+        page.wait("$('mode').textContent === 'manual'", 15, "Reset enables them")
         print(f"page-test: {checks} checks passed", flush=True)
     finally:
         chrome.kill()

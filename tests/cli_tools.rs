@@ -510,6 +510,22 @@ fn run_under_systemd_says_ready_pings_the_watchdog_and_waits_for_a_reset() {
     assert_eq!(s["mode"], "estop", "{s}");
     assert!(s["drives"].as_array().unwrap().iter().all(|d| d["state"] != "operation_enabled"), "not enabled: {s}");
     assert!(s["log"].as_array().unwrap().iter().any(|l| l.as_str().unwrap().contains("--wait-for-reset")));
+    // Why it waits, not "by the operator"; and the skin is seen before anything is enabled:
+    // the feedback PDOs run with the drives disabled (waited for, not timed).
+    assert_eq!(s["estop_cause"], "restarted: the drives are not enabled; press Reset to enable them", "{s}");
+    let t0 = std::time::Instant::now();
+    let s = loop {
+        let (_, s) = http("GET", "/api/status", "");
+        if s["drives"].as_array().unwrap().iter().all(|d| d["lvdt_mm"].is_number() && d["position_mm"].is_number()) {
+            break s;
+        }
+        assert!(t0.elapsed() < std::time::Duration::from_secs(30), "no readings before the reset: {s}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    assert!(
+        s["drives"].as_array().unwrap().iter().all(|d| d["state"] == "switch_on_disabled" && d["nmt"] == "operational"),
+        "readings from disabled drives: {s}"
+    );
     assert_eq!(http("POST", "/api/reset", "{}").0, 200);
     let (_, s) = http("GET", "/api/status", "");
     assert!(

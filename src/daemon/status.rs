@@ -96,6 +96,9 @@ pub struct Status {
     /// the log's time base).
     pub t_s: f64,
     pub mode: Mode,
+    /// While in E-stop: what entered it (the operator and who, a fault and its cause, a
+    /// restart waiting for its reset, a bus outage).
+    pub estop_cause: Option<String>,
     pub flight_case: Option<u32>,
     /// The procedure running on the drives, if any: `homing`, `reset`,
     /// `recommissioning`, `rereferencing` (an E-stop cancels it).

@@ -136,6 +136,13 @@ fn now() -> std::time::Instant {
 /// NMT start, the mode of operation put back, and CiA 402 enable for these nodes,
 /// concurrently.
 async fn bring_up(h: &BusHandle, config: &Config, nodes: &[NodeId]) -> Result<(), String> {
+    start_nodes(h, config, nodes, true).await
+}
+
+/// NMT start and the mode of operation put back; CiA 402 enable too if `enable`. Without
+/// it (`--wait-for-reset`) the drives send their feedback (PDOs run in NMT operational)
+/// and stay disabled: the crew sees the skin before the reset enables anything.
+async fn start_nodes(h: &BusHandle, config: &Config, nodes: &[NodeId], enable: bool) -> Result<(), String> {
     let timeout = config.supervision.enable_timeout;
     let mode = plan::mode_of(config.control.strategy);
     let h = h.clone();
@@ -144,7 +151,7 @@ async fn bring_up(h: &BusHandle, config: &Config, nodes: &[NodeId]) -> Result<()
         async move {
             h.nmt(NmtCommand::Start, Some(n)).await.map_err(|error| ProcedureError::Sdo { node: n, error })?;
             procedures::restore_operation(&h, n, mode).await?;
-            procedures::enable_drive(&h, n, timeout).await
+            if enable { procedures::enable_drive(&h, n, timeout).await } else { Ok(()) }
         }
     })
     .await
@@ -274,9 +281,7 @@ pub async fn start(
         h.start_heartbeat(config.network.master_node_id, period).map_err(|_| StartError::Bus)?;
     }
     let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
-    if !opts.wait_for_reset {
-        bring_up(&h, &config, &nodes).await.map_err(StartError::Enable)?;
-    }
+    start_nodes(&h, &config, &nodes, !opts.wait_for_reset).await.map_err(StartError::Enable)?;
     h.start_sync(config.network.sync_period).map_err(|_| StartError::Bus)?;
     core.supervision_started(now());
     if opts.wait_for_reset {

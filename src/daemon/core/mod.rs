@@ -125,6 +125,9 @@ pub enum Admitted {
     Started,
 }
 
+/// Why a start with `--wait-for-reset` stands in E-stop (the status's `estop_cause`).
+pub const WAITING_FOR_RESET: &str = "restarted: the drives are not enabled; press Reset to enable them";
+
 pub struct Core {
     config: Arc<Config>,
     decoder: FeedbackDecoder,
@@ -158,6 +161,8 @@ pub struct Core {
     log: VecDeque<String>,
     /// The latest events, newest last (the status's `events`).
     events: VecDeque<Event>,
+    /// Why the E-stop stands (the cause that entered it), while it stands.
+    estop_cause: Option<String>,
     /// EMCYs per node and code since the start or the last reset (storms told in sums).
     emcy_seen: emcy::Tallies,
     recording: Option<Counts>,
@@ -242,6 +247,7 @@ impl Core {
             job: None,
             log: VecDeque::new(),
             events: VecDeque::new(),
+            estop_cause: None,
             emcy_seen: emcy::Tallies::new(),
             recording: None,
             actions: VecDeque::new(),
@@ -271,6 +277,7 @@ impl Core {
         Status {
             t_s: self.t_s(self.now),
             mode: self.mode,
+            estop_cause: (self.mode == Mode::Estop).then(|| self.estop_cause.clone()).flatten(),
             flight_case: self.flight_case,
             job: self.job.as_ref().map(Job::code),
             bus: self.bus.clone(),
@@ -310,9 +317,10 @@ impl Core {
     /// operator's reset enables them.
     pub fn wait_for_reset(&mut self) {
         self.mode = Mode::Estop;
+        self.estop_cause = Some(WAITING_FOR_RESET.to_string());
         self.note(Event::warn(
             Kind::Service,
-            "supervision started with the drives NOT enabled (--wait-for-reset): POST /api/reset enables them",
+            "supervision started with the drives NOT enabled (--wait-for-reset): their feedback runs; POST /api/reset enables them",
         ));
     }
 
@@ -652,6 +660,9 @@ impl Core {
     }
 
     fn estop_noted(&mut self, why: &str, template: Event) {
+        if self.mode != Mode::Estop || self.estop_cause.is_none() {
+            self.estop_cause = Some(why.to_string());
+        }
         let all = self.all_nodes();
         let template = template.mode(Mode::Estop);
         self.quick_stop_noted(&all, why, template);
@@ -1021,6 +1032,7 @@ impl Core {
                     d.target_mm = None;
                 }
                 self.watch.restart(now);
+                self.estop_cause = None;
                 // Told what is left of an EMCY storm; a new one after the reset is a fault again.
                 self.tell_emcy_repeats(now + emcy::REPEAT_EVERY);
                 self.emcy_seen.clear();
