@@ -12,6 +12,7 @@ pub mod cli;
 pub mod config;
 pub mod daemon;
 pub mod gains;
+pub mod input_file;
 pub mod model;
 pub mod od;
 pub mod sim;

@@ -1,35 +1,16 @@
 //! The control API through its router (no listener), against the daemon on the
 //! in-process bus; and the binary's `demo` and `run` from the outside.
 
-use std::sync::Arc;
-
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;
 use morphd::api::{self, ApiState};
-use morphd::bus::{self, BusPort, MemoryBus};
-use morphd::canopen::NodeId;
-use morphd::canopen::sdo::SdoConfig;
-use morphd::daemon::supervisor::{self, StartOptions, SupervisorHandle};
 use serde_json::Value;
 use tower::ServiceExt;
 
-async fn daemon() -> SupervisorHandle {
-    let bus = MemoryBus::new();
-    let config = morphd::config::builtin();
-    let od = Arc::new(morphd::od::epos2());
-    let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
-    let (_sims, _t) = morphd::sim::runner::spawn(BusPort::Memory(bus.port()), &config, Arc::clone(&od), &nodes);
-    let (h, _d) = bus::spawn(BusPort::Memory(bus.port()), SdoConfig::default());
-    supervisor::start(
-        h,
-        Arc::new(config),
-        od,
-        StartOptions { commission: true, record: None, stop: None, wait_for_reset: false },
-    )
-    .await
-    .unwrap()
-}
+#[path = "common/daemon.rs"]
+mod common_daemon;
+use common_daemon::daemon;
 
 async fn call(
     app: &axum::Router,
@@ -264,7 +245,12 @@ async fn estop_gets_through_while_idle_clients_hold_every_connection() {
     let sup = daemon().await;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    let limits = api::server::Limits { max_connections: 8, header_read_timeout: Duration::from_millis(300) };
+    let limits = api::server::Limits {
+        max_connections: 8,
+        max_anonymous: 8,
+        max_streams: 4,
+        header_read_timeout: Duration::from_millis(300),
+    };
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server =
         tokio::spawn(api::server::serve(listener, api::router(ApiState::new(sup.clone(), None)), limits, async {

@@ -69,6 +69,20 @@ fn a_refused_input_file_is_6() {
     std::fs::write(&eds, "[OptionalObjects]\nSupportedObjects=2\n1=0x2000\n").unwrap();
     let o = morphd(&["od", "check", eds.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(6), "{}", err(&o));
+    // A device named as an input file is refused at once (it used to hang reading it).
+    let o = morphd(&["gains", "--config", "/dev/zero"]);
+    assert_eq!(o.status.code(), Some(6), "{}", err(&o));
+    assert!(err(&o).contains("not a regular file"), "{}", err(&o));
+    let o = morphd(&["od", "check", "/dev/urandom"]);
+    assert_eq!(o.status.code(), Some(6), "{}", err(&o));
+    let cfg = wing_with(dir.path(), "# eds = \"../od/epos2.eds\"", "eds = \"/dev/zero\"");
+    let o = morphd(&["gains", "--config", &cfg]);
+    assert_eq!(o.status.code(), Some(6), "{}", err(&o));
+    assert!(err(&o).contains("/dev/zero") && err(&o).contains("not a regular file"), "{}", err(&o));
+    let cfg = wing_with(dir.path(), "flight_cases = \"flight-cases.csv\"", "flight_cases = \"/dev/zero\"");
+    let o = morphd(&["demo", "--config", &cfg, "--listen", "127.0.0.1:0"]);
+    assert_eq!(o.status.code(), Some(6), "{}", err(&o));
+    assert!(err(&o).contains("not a regular file"), "{}", err(&o));
 }
 
 #[test]

@@ -415,7 +415,7 @@ fn run_refuses_a_bad_port_record_folder_or_token_before_commissioning() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(1));
-    assert!(err(&o).contains("MORPHD_API_TOKEN has 5 characters: a token of at least 16"), "{}", err(&o));
+    assert!(err(&o).contains("MORPHD_API_TOKEN: 5 characters: a token of at least 16"), "{}", err(&o));
 }
 
 /// `morphd monitor --replay big.log | head -1`: the reader goes away, the tool ends

@@ -111,10 +111,22 @@ fn start_run(extra: &[&str], dir: &Path) -> (Proc, String) {
 
 /// As `start_run`, with the configuration `config`.
 fn start_run_with(config: &str, extra: &[&str], dir: &Path) -> (Proc, String) {
+    start_run_env(config, extra, dir, &[])
+}
+
+/// As `start_run_with`, with these environment variables set.
+fn start_run_env(config: &str, extra: &[&str], dir: &Path, env: &[(&str, &str)]) -> (Proc, String) {
     let bus = iface();
     let mut args = vec!["run", "--config", config, "--bus", bus.as_str(), "--listen", "127.0.0.1:0"];
     args.extend_from_slice(extra);
-    let mut run = spawn(exe(), &args, dir);
+    let child = Command::new(exe())
+        .args(&args)
+        .envs(env.iter().copied())
+        .current_dir(dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn();
+    let mut run = Proc(child.unwrap_or_else(|e| panic!("starting morphd run: {e}")));
     drain_stderr(&mut run);
     let mut lines = BufReader::new(run.0.stdout.take().unwrap()).lines();
     let addr = loop {
@@ -585,4 +597,47 @@ fn a_drive_moved_or_enabled_by_python_canopen_behind_morphd_is_stopped_and_repor
     println!("enabled: {}", drive(&s, 3));
     // And it is stopped again.
     wait_json(&addr, 60, stop_trials::all_disabled);
+}
+
+/// The service's interface lock (packaging/morphd.service: `RuntimeDirectory=morphd`,
+/// mode 1777, `MORPHD_LOCK_DIR=/run/morphd`): `morphd run` with the unit's environment
+/// holds the interface, and an engineer's `morphd sdo` from a shell (no MORPHD_LOCK_DIR, a
+/// runtime folder and /tmp of its own, as the service's PrivateTmp= is) is refused. The
+/// unit used to leave the lock in the service's private /tmp, and a second master ran.
+#[test]
+fn a_second_master_is_refused_while_the_service_holds_the_interface() {
+    let unit = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/packaging/morphd.service")).unwrap();
+    let lock_dir = unit
+        .lines()
+        .find_map(|l| l.strip_prefix("Environment=MORPHD_LOCK_DIR="))
+        .expect("the unit sets MORPHD_LOCK_DIR")
+        .to_string();
+    assert!(unit.contains("RuntimeDirectory=morphd") && unit.contains("RuntimeDirectoryMode=1777"), "{unit}");
+    assert_eq!(lock_dir, morphd::bus::lock::SYSTEM_LOCK_DIR, "the unit's folder is where every morphd looks");
+    // What systemd does for RuntimeDirectory= at the service's start.
+    std::fs::create_dir_all(&lock_dir).unwrap();
+    std::fs::set_permissions(&lock_dir, std::os::unix::fs::PermissionsExt::from_mode(0o1777)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let service_tmp = tempfile::tempdir().unwrap();
+    let shell_tmp = tempfile::tempdir().unwrap();
+    let _sim = sim("1,2,3,4", dir.path());
+    let st = service_tmp.path().to_str().unwrap();
+    let (_run, _addr) = start_run_env(
+        lane_config(),
+        &[],
+        dir.path(),
+        &[("MORPHD_LOCK_DIR", &lock_dir), ("TMPDIR", st), ("XDG_RUNTIME_DIR", st)],
+    );
+    let o = Command::new(exe())
+        .args(with_config(&["sdo", "--bus", &iface(), "--node", "2", "read", "0x1000", "0"]))
+        .env_remove("MORPHD_LOCK_DIR")
+        .env("TMPDIR", shell_tmp.path())
+        .env("XDG_RUNTIME_DIR", shell_tmp.path())
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_dir_all(&lock_dir);
+    assert!(!o.status.success(), "a second master ran: {}", text(&o.stdout));
+    let err = text(&o.stderr);
+    assert!(err.contains("is in use by another morphd") && err.contains(": morphd run"), "{err}");
+    assert!(err.contains(&format!("{lock_dir}/morphd-")), "{err}");
 }

@@ -39,19 +39,38 @@ impl HostPolicy {
     }
 }
 
-/// `host[:port]` without the port, lower case (`[::1]:8080` -> `[::1]`).
+/// `host[:port]` without the port, lower case (`[::1]:8080` -> `[::1]`), as RFC 9110
+/// writes it (`uri-host [ ":" port ]`, port digits only); anything else (`[::1]evil`,
+/// `host:80x`) is returned whole, so that it matches no allowed name.
 fn host_name(host: &str) -> String {
     let host = host.trim().to_ascii_lowercase();
+    let port_ok = |p: &str| p.chars().all(|c| c.is_ascii_digit());
     if host.starts_with('[') {
         return match host.find(']') {
-            Some(end) => host[..=end].to_string(),
+            Some(end) => match &host[end + 1..] {
+                "" => host[..=end].to_string(),
+                rest if rest.strip_prefix(':').is_some_and(port_ok) => host[..=end].to_string(),
+                _ => host,
+            },
             None => host,
         };
     }
     match host.rsplit_once(':') {
-        Some((name, port)) if port.chars().all(|c| c.is_ascii_digit()) => name.to_string(),
+        Some((name, port)) if port_ok(port) && !name.contains(':') => name.to_string(),
         _ => host,
     }
+}
+
+/// RFC 9112 3.2: a request with more than one Host header is answered 400 (which of
+/// them a proxy and this server each read could differ). Origin likewise.
+fn single(headers: &HeaderMap, name: &str) -> Result<(), ApiError> {
+    if headers.get_all(name).iter().count() > 1 {
+        return Err(ApiError(
+            StatusCode::BAD_REQUEST,
+            format!("the request has more than one {name} header: send exactly one"),
+        ));
+    }
+    Ok(())
 }
 
 fn forbidden(text: String) -> ApiError {
@@ -61,6 +80,8 @@ fn forbidden(text: String) -> ApiError {
 /// Host, Origin and the content type; the token separately (`token_ok`).
 pub fn check(policy: &HostPolicy, method: &Method, headers: &HeaderMap) -> Result<(), ApiError> {
     let header = |name: &str| headers.get(name).map(|v| v.to_str().unwrap_or("\u{fffd}"));
+    single(headers, "host")?;
+    single(headers, "origin")?;
     let Some(host) = header("host") else {
         return Err(ApiError(StatusCode::BAD_REQUEST, "the request has no Host header (HTTP/1.1 requires one)".into()));
     };
@@ -106,6 +127,8 @@ fn check_origin(headers: &HeaderMap, host: &str) -> Result<(), ApiError> {
 /// would prevent; the cost, that anyone who reaches the port can stop the wing, is
 /// stated in the README.
 pub fn check_stop(headers: &HeaderMap) -> Result<(), ApiError> {
+    // Two Origins could hide another page's behind ours: refused, as everywhere.
+    single(headers, "origin")?;
     let host = headers.get("host").map(|v| v.to_str().unwrap_or("\u{fffd}")).unwrap_or("");
     check_origin(headers, host)
 }
@@ -145,12 +168,38 @@ mod tests {
     #[test]
     fn hosts_that_are_ours_and_names_that_are_not() {
         let p = HostPolicy::new(&["Wing-Rig.lab".into()]);
-        for ok in ["127.0.0.1:8080", "10.0.0.7", "localhost:8080", "[::1]:8080", "wing-rig.lab:8080", "LOCALHOST"] {
+        for ok in
+            ["127.0.0.1:8080", "10.0.0.7", "localhost:8080", "[::1]:8080", "[::1]", "wing-rig.lab:8080", "LOCALHOST"]
+        {
             assert!(p.allows(ok), "{ok}");
         }
-        for bad in ["attacker.example:8080", "127.0.0.1.nip.io:8080", "[evil]:80", "localhost.evil:8080", ""] {
+        for bad in [
+            "attacker.example:8080",
+            "127.0.0.1.nip.io:8080",
+            "[evil]:80",
+            "localhost.evil:8080",
+            "",
+            // RFC 9110: after an IPv6 literal only ":port"; a port is digits.
+            "[::1]evil.example",
+            "[::1]:80x",
+            "127.0.0.1:80:80",
+            "::1",
+        ] {
             assert!(!p.allows(bad), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_second_host_or_origin_header_is_refused() {
+        let mut h = headers(&[("host", "127.0.0.1:8080")]);
+        h.append("host", HeaderValue::from_static("attacker.example"));
+        let e = check(&HostPolicy::default(), &Method::GET, &h).unwrap_err();
+        assert_eq!(e.0, StatusCode::BAD_REQUEST, "{}", e.1);
+        assert!(e.1.contains("more than one host header"), "{}", e.1);
+        let mut h = headers(&[("host", "127.0.0.1:8080"), ("origin", "http://127.0.0.1:8080")]);
+        h.append("origin", HeaderValue::from_static("http://attacker.example"));
+        assert_eq!(check(&HostPolicy::default(), &Method::GET, &h).unwrap_err().0, StatusCode::BAD_REQUEST);
+        assert_eq!(check_stop(&h).unwrap_err().0, StatusCode::BAD_REQUEST);
     }
 
     #[test]

@@ -119,13 +119,29 @@ async fn status(State(s): State<ApiState>) -> Json<crate::daemon::status::Status
 /// proxies from closing it. A reader that falls behind skips to the newest.
 async fn events(
     State(s): State<ApiState>,
-) -> axum::response::Sse<impl futures_util::Stream<Item = Result<axum::response::sse::Event, std::convert::Infallible>>>
-{
+    conn: Option<axum::Extension<std::sync::Arc<server::Conn>>>,
+) -> Result<
+    axum::response::Sse<impl futures_util::Stream<Item = Result<axum::response::sse::Event, std::convert::Infallible>>>,
+    ApiError,
+> {
     use axum::response::sse::{Event, KeepAlive};
     use tokio::sync::broadcast::error::RecvError;
+    // Counted while it lives (the guard goes with the stream); over the cap, refused.
+    let guard = match conn {
+        Some(axum::Extension(c)) => Some(c.stream().ok_or_else(|| {
+            ApiError(
+                StatusCode::SERVICE_UNAVAILABLE,
+                format!(
+                    "{} event streams are open (the limit, --max-streams): close a page, or use GET /api/status",
+                    c.max_streams()
+                ),
+            )
+        })?),
+        None => None,
+    };
     let first = std::sync::Arc::new(s.sup.status());
     let rx = s.sup.subscribe();
-    let stream = futures_util::stream::unfold((Some(first), rx), |(first, mut rx)| async move {
+    let stream = futures_util::stream::unfold((Some(first), rx, guard), |(first, mut rx, guard)| async move {
         let status = match first {
             Some(f) => f,
             None => loop {
@@ -140,9 +156,9 @@ async fn events(
             .event("status")
             .json_data(&*status)
             .unwrap_or_else(|e| Event::default().comment(e.to_string()));
-        Some((Ok(event), (None, rx)))
+        Some((Ok(event), (None, rx, guard)))
     });
-    axum::response::Sse::new(stream).keep_alive(KeepAlive::new().interval(std::time::Duration::from_secs(2)))
+    Ok(axum::response::Sse::new(stream).keep_alive(KeepAlive::new().interval(std::time::Duration::from_secs(2))))
 }
 
 #[derive(Deserialize)]
@@ -271,6 +287,13 @@ async fn authorize(
                 .into(),
         ));
     }
+    // Passed every guard (with the token, when one is in force, or on a page and status
+    // read when none is): the connection is no longer anonymous.
+    if (s.token.is_none() || !open)
+        && let Some(c) = req.extensions().get::<std::sync::Arc<server::Conn>>()
+    {
+        c.known();
+    }
     Ok(next.run(req).await)
 }
 
@@ -311,11 +334,10 @@ pub fn router(state: ApiState) -> Router {
 /// characters.
 pub fn token(config: &crate::config::Config) -> Result<Option<String>, String> {
     match std::env::var("MORPHD_API_TOKEN").ok().filter(|t| !t.is_empty()) {
-        Some(t) if t.chars().count() < 16 => Err(format!(
-            "MORPHD_API_TOKEN has {} characters: a token of at least 16 characters is required (as for supervision.api_token)",
-            t.chars().count()
-        )),
-        Some(t) => Ok(Some(t)),
+        Some(t) => match crate::config::check_api_token(&t) {
+            Ok(()) => Ok(Some(t)),
+            Err(e) => Err(format!("MORPHD_API_TOKEN: {e} (as for supervision.api_token)")),
+        },
         None => Ok(config.supervision.api_token.clone()),
     }
 }

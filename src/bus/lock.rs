@@ -2,9 +2,11 @@
 //! that talks to the drives as the master (`run`, `commission`, `sdo`, `nmt`, `bench`).
 //! An EPOS2 has one SDO server channel, so a second master on the same bus takes the
 //! first one's replies for its own. The lock is an advisory `flock` on
-//! `$MORPHD_LOCK_DIR` (else `$XDG_RUNTIME_DIR`, else the temporary directory)
-//! `/morphd-IFACE.lock`; it goes with the process, however that ends. The file names the
-//! holder (pid and command) for the refusal message.
+//! `DIR/morphd-IFACE.lock`, DIR being `$MORPHD_LOCK_DIR`, else `/run/morphd` when it exists
+//! (the service's `RuntimeDirectory=`, so an engineer's `morphd sdo` in a shell finds the
+//! running service's lock), else `$XDG_RUNTIME_DIR`, else the temporary directory; it goes
+//! with the process, however that ends. The file names the holder (pid and command) for
+//! the refusal message.
 
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{Read, Seek, Write};
@@ -29,12 +31,20 @@ pub enum LockError {
     Io { path: String, source: std::io::Error },
 }
 
-/// Where the locks are: `$MORPHD_LOCK_DIR`, else `$XDG_RUNTIME_DIR`, else the temporary directory.
+/// The service's lock folder (`RuntimeDirectory=morphd`, mode 1777, in
+/// packaging/morphd.service): every morphd on the host looks there first.
+pub const SYSTEM_LOCK_DIR: &str = "/run/morphd";
+
+/// Where the locks are: `$MORPHD_LOCK_DIR`, else `/run/morphd` if it exists, else
+/// `$XDG_RUNTIME_DIR`, else the temporary directory.
 pub fn lock_dir() -> PathBuf {
-    std::env::var_os("MORPHD_LOCK_DIR")
-        .or_else(|| std::env::var_os("XDG_RUNTIME_DIR"))
-        .map(PathBuf::from)
-        .unwrap_or_else(std::env::temp_dir)
+    if let Some(d) = std::env::var_os("MORPHD_LOCK_DIR") {
+        return PathBuf::from(d);
+    }
+    if Path::new(SYSTEM_LOCK_DIR).is_dir() {
+        return PathBuf::from(SYSTEM_LOCK_DIR);
+    }
+    std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from).unwrap_or_else(std::env::temp_dir)
 }
 
 /// Takes `iface` for `command`, in `lock_dir()`.
@@ -47,12 +57,23 @@ pub fn acquire(iface: &str, command: &str, force: bool) -> Result<Option<Interfa
 pub fn acquire_in(dir: &Path, iface: &str, command: &str, force: bool) -> Result<Option<InterfaceLock>, LockError> {
     let path = dir.join(format!("morphd-{iface}.lock"));
     let io = |source| LockError::Io { path: path.display().to_string(), source };
-    let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
+    // Another user's lock file (the service's, say) is not ours to write, but a lock
+    // taken on it read-only is the same lock.
+    let (mut file, writable) = match OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path)
+    {
+        Ok(f) => (f, true),
+        Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied && path.exists() => {
+            (OpenOptions::new().read(true).open(&path).map_err(io)?, false)
+        }
+        Err(e) => return Err(io(e)),
+    };
     match file.try_lock() {
         Ok(()) => {
-            file.set_len(0).map_err(io)?;
-            file.rewind().map_err(io)?;
-            writeln!(file, "pid {}: morphd {command}", std::process::id()).map_err(io)?;
+            if writable {
+                file.set_len(0).map_err(io)?;
+                file.rewind().map_err(io)?;
+                writeln!(file, "pid {}: morphd {command}", std::process::id()).map_err(io)?;
+            }
             Ok(Some(InterfaceLock { _file: file, path }))
         }
         Err(TryLockError::WouldBlock) if force => {

@@ -42,8 +42,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("--seconds {s} is not accepted: 0 < seconds <= 86400");
     }
     // The flight case must be in the table before any drive is touched.
-    let table =
-        crate::daemon::flight_cases::FlightCaseTable::load(&config.supervision.flight_cases, config.drives.len())?;
+    let table = crate::daemon::flight_cases::FlightCaseTable::for_config(&config)?;
     if table.get(args.case).is_none() {
         let ids: Vec<String> = table.cases.iter().map(|c| c.id.to_string()).collect();
         anyhow::bail!("--case {}: no such flight case in {} (it has {})", args.case, table.source, ids.join(", "));

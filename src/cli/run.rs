@@ -25,9 +25,19 @@ pub struct ListenArgs {
     /// refused, against DNS rebinding.
     #[arg(long = "allow-host", value_name = "NAME")]
     pub allow_host: Vec<String>,
-    /// Connections open at once; one more closes the oldest (so E-stop gets through).
-    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(4..=4096))]
+    /// Connections open at once, of every kind; one more closes the oldest anonymous one
+    /// (then the oldest that is not an event stream), never the new one (an E-stop).
+    #[arg(long, default_value_t = api::server::DEFAULT_MAX_CONNECTIONS as u32, value_parser = clap::value_parser!(u32).range(4..=16384))]
     pub max_connections: u32,
+    /// Connections open at once that no request with the guards (and the token) has
+    /// passed yet: idle, half-open or without the token; one more closes the oldest of
+    /// them, never the operator's page.
+    #[arg(long, default_value_t = api::server::DEFAULT_MAX_ANONYMOUS as u32, value_parser = clap::value_parser!(u32).range(2..=16384))]
+    pub max_anonymous: u32,
+    /// `/api/events` streams (operator pages) at once; one more is refused (503), the
+    /// open ones go on.
+    #[arg(long, default_value_t = api::server::DEFAULT_MAX_STREAMS as u32, value_parser = clap::value_parser!(u32).range(1..=16384))]
+    pub max_streams: u32,
     /// Milliseconds a client has to send a request's header before it is closed.
     #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(100..=600_000))]
     pub header_timeout_ms: u64,
@@ -79,6 +89,8 @@ impl ListenArgs {
     fn limits(&self) -> api::server::Limits {
         api::server::Limits {
             max_connections: self.max_connections as usize,
+            max_anonymous: self.max_anonymous as usize,
+            max_streams: self.max_streams as usize,
             header_read_timeout: std::time::Duration::from_millis(self.header_timeout_ms),
         }
     }

@@ -17,7 +17,7 @@ pub const BUILT_IN_NAME: &str = "configs/wing.toml (built in)";
 /// Reads and validates a configuration file; relative paths in it are taken from its folder.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+    let text = crate::input_file::read_text(path).map_err(|e| ConfigError {
         file: file.clone(),
         line: 0,
         column: 0,

@@ -264,6 +264,34 @@ pub fn check_drive_count(n: usize) -> Result<(), String> {
     }
 }
 
+/// The shortest API token taken.
+pub const TOKEN_MIN_CHARS: usize = 16;
+
+/// The one rule for an API token (`supervision.api_token`, MORPHD_API_TOKEN): at least
+/// 16 characters, each a visible ASCII character (a letter, a digit or punctuation). A
+/// space or a control character (a token pasted with its newline or padding) could never
+/// be sent back in an `Authorization` header as it is, and would lock every client out.
+pub fn check_api_token(t: &str) -> Result<(), String> {
+    if let Some((i, c)) = t.char_indices().find(|(_, c)| !c.is_ascii_graphic()) {
+        let what = if c.is_control() {
+            "a control character"
+        } else if c.is_whitespace() {
+            "a space"
+        } else {
+            "not ASCII"
+        };
+        return Err(format!(
+            "character {} ({c:?}) is {what}: a token is visible ASCII only (letters, digits, punctuation; no spaces, no newline)",
+            t[..i].chars().count() + 1
+        ));
+    }
+    let n = t.chars().count();
+    if n < TOKEN_MIN_CHARS {
+        return Err(format!("{n} characters: a token of at least {TOKEN_MIN_CHARS} characters is required"));
+    }
+    Ok(())
+}
+
 /// One actuator and its drive.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Drive {

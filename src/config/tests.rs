@@ -60,7 +60,7 @@ fn negative_resistance_is_refused() {
     let e = bad(|t| t.replace("resistance_ohm = 1.715", "resistance_ohm = -1.715"));
     assert_eq!(e.key, "motor.resistance_ohm");
     assert_eq!(e.line, line_of(WING_TOML, "resistance_ohm = 1.715"));
-    assert!(e.message.contains("positive"), "{e}");
+    assert!(e.message.contains("out of range: accepted 0.01..=100 ohm"), "{e}");
 }
 
 #[test]
@@ -194,4 +194,59 @@ fn sim_faults_from_the_configuration() {
     let e = bad(|t| t.replace("# faults = [\"2:drop-sdo:3\"", "faults = [\"2:explode\""));
     assert_eq!(e.key, "sim.faults");
     assert!(e.message.contains("unknown fault"), "{e}");
+}
+
+/// Numbers no rig has are refused with key, line and range (they used to pass: a travel
+/// of 1e7 mm made `morphd gains` abort on a 720 GB allocation; a trim gain of 1e9/s, a
+/// trim limit of 100 mm, a supply of 1e9 V were taken silently).
+#[test]
+fn numbers_outside_a_physical_range_are_refused_with_key_line_and_range() {
+    let cases = [
+        ("supply_v = 24.0", "supply_v = 1e9", "motor.supply_v", "accepted 5..=100 V"),
+        ("lvdt_trim_per_s = 1.0", "lvdt_trim_per_s = 1e9", "supervision.lvdt_trim_per_s", "accepted 0..=20 1/s"),
+        ("lvdt_trim_max_mm = 0.3", "lvdt_trim_max_mm = 100.0", "supervision.lvdt_trim_max_mm", "accepted 0..=5 mm"),
+        (
+            "chord_percent = 32.0\n",
+            "chord_percent = 32.0\ntravel_max_mm = 1e7\n",
+            "drives[1].travel_max_mm",
+            "accepted -50..=50 mm",
+        ),
+        (
+            "chord_percent = 32.0\n",
+            "chord_percent = 32.0\ntravel_min_mm = -1e7\n",
+            "drives[1].travel_min_mm",
+            "accepted -50..=50 mm",
+        ),
+        ("max_current_ma = ", "max_current_ma = 1 # ", "motor.max_current_ma", "below motor.continuous_current_ma"),
+    ];
+    for (from, to, key, says) in cases {
+        assert!(WING_TOML.contains(from), "fixture drifted: {from}");
+        let text = WING_TOML.replacen(from, to, 1);
+        let e = parse(&text, "bad.toml", None).expect_err(key);
+        assert_eq!(e.key, key, "{e}");
+        assert_eq!(e.line, line_of(&text, to.lines().last().unwrap()), "{e}");
+        assert!(e.message.contains(says), "{key}: {e}");
+    }
+}
+
+#[test]
+fn a_token_with_padding_or_a_control_character_is_refused() {
+    for (token, says) in [
+        ("\"0123456789abcdef   \"", "character 17 (' ') is a space"),
+        ("\"  0123456789abcdef\"", "character 1 (' ') is a space"),
+        ("\"0123456789abcdef\\n\"", "is a control character"),
+        ("\"0123456789abcde\"", "15 characters"),
+    ] {
+        let e = bad(|t| t.replace("# api_token = \"...\"", &format!("api_token = {token}")));
+        assert_eq!(e.key, "supervision.api_token", "{e}");
+        assert!(e.message.contains(says), "{token}: {e}");
+    }
+    let ok = parse(&WING_TOML.replace("# api_token = \"...\"", "api_token = \"0123456789abcdef\""), "ok.toml", None);
+    assert_eq!(ok.unwrap().supervision.api_token.as_deref(), Some("0123456789abcdef"));
+}
+
+#[test]
+fn a_device_given_as_the_configuration_is_refused_at_once() {
+    let e = load(std::path::Path::new("/dev/zero")).unwrap_err();
+    assert!(e.message.contains("not a regular file"), "{e}");
 }

@@ -23,6 +23,11 @@ pub struct Validator<'a> {
 
 type R<T> = Result<T, ConfigError>;
 
+/// Whose range the motor's limits are.
+const MOTOR: &str = "a small DC motor such as the paper's maxon EC";
+/// Whose range a skin displacement is.
+const SKIN: &str = "a skin actuator's travel";
+
 impl Validator<'_> {
     fn err<T>(&self, v: &Spanned<T>, key: &str, message: impl Into<String>) -> ConfigError {
         self.map.error(v.span().start, key, message)
@@ -37,12 +42,13 @@ impl Validator<'_> {
         }
     }
 
-    fn non_negative(&self, v: &Spanned<f64>, key: &str, unit: &str) -> R<f64> {
+    /// A number in the physically sensible range `lo..=hi` (`why` says whose range).
+    fn within(&self, v: &Spanned<f64>, key: &str, lo: f64, hi: f64, unit: &str, why: &str) -> R<f64> {
         let x = *v.get_ref();
-        if x.is_finite() && x >= 0.0 {
+        if x.is_finite() && (lo..=hi).contains(&x) {
             Ok(x)
         } else {
-            Err(self.err(v, key, format!("{x} is not accepted: zero or a positive number of {unit} is required")))
+            Err(self.err(v, key, format!("{x} is out of range: accepted {lo}..={hi} {unit} ({why})")))
         }
     }
 
@@ -95,10 +101,13 @@ impl Validator<'_> {
             },
             motor: self.motor(&raw.motor)?,
             mechanism: Mechanism {
-                travel_mm_per_rev: self.positive(
+                travel_mm_per_rev: self.within(
                     &raw.mechanism.travel_mm_per_rev,
                     "mechanism.travel_mm_per_rev",
+                    0.001,
+                    100.0,
                     "mm",
+                    "a screw or gear stage's travel per motor revolution",
                 )?,
                 encoder_counts_per_rev: self.int_in(
                     &raw.mechanism.encoder_counts_per_rev,
@@ -115,7 +124,7 @@ impl Validator<'_> {
             },
             factors: self.factors(&raw.gains.factors)?,
             max_overshoot_pct: match &raw.gains.max_overshoot_pct {
-                Some(v) => self.non_negative(v, "gains.max_overshoot_pct", "%")?,
+                Some(v) => self.within(v, "gains.max_overshoot_pct", 0.0, 100.0, "%", "an overshoot limit")?,
                 None => 10.0,
             },
             profile: self.profile(&raw.profile)?,
@@ -166,7 +175,14 @@ impl Validator<'_> {
             strategy,
             feedback,
             position_kp_per_s: match &c.position_kp_per_s {
-                Some(v) => self.positive(v, "control.position_kp_per_s", "1/s")?,
+                Some(v) => self.within(
+                    v,
+                    "control.position_kp_per_s",
+                    0.01,
+                    1000.0,
+                    "1/s",
+                    "a position loop closed at the SYNC rate",
+                )?,
                 None => d.position_kp_per_s,
             },
             host_feedback_timeout: match &c.host_feedback_timeout_ms {
@@ -203,15 +219,17 @@ impl Validator<'_> {
                 None => d.time_step,
             },
             skin_stiffness_n_per_mm: match &s.skin_stiffness_n_per_mm {
-                Some(v) => self.non_negative(v, "sim.skin_stiffness_n_per_mm", "N/mm")?,
+                Some(v) => self.within(v, "sim.skin_stiffness_n_per_mm", 0.0, 1e5, "N/mm", "a wing skin")?,
                 None => d.skin_stiffness_n_per_mm,
             },
             mechanism_stiffness_n_per_mm: match &s.mechanism_stiffness_n_per_mm {
-                Some(v) => self.non_negative(v, "sim.mechanism_stiffness_n_per_mm", "N/mm")?,
+                Some(v) => {
+                    self.within(v, "sim.mechanism_stiffness_n_per_mm", 0.0, 1e6, "N/mm", "an actuator's linkage")?
+                }
                 None => d.mechanism_stiffness_n_per_mm,
             },
             lvdt_noise_mv: match &s.lvdt_noise_mv {
-                Some(v) => self.non_negative(v, "sim.lvdt_noise_mv", "mV")?,
+                Some(v) => self.within(v, "sim.lvdt_noise_mv", 0.0, 1000.0, "mV", "an LVDT's noise")?,
                 None => d.lvdt_noise_mv,
             },
             seed: match &s.seed {
@@ -297,22 +315,46 @@ impl Validator<'_> {
     }
 
     fn motor(&self, m: &RawMotor) -> R<Motor> {
+        if m.max_current_ma.get_ref() < m.continuous_current_ma.get_ref() {
+            return Err(self.err(
+                &m.max_current_ma,
+                "motor.max_current_ma",
+                format!(
+                    "{} mA is below motor.continuous_current_ma ({} mA): the peak current is at least the continuous one",
+                    m.max_current_ma.get_ref(),
+                    m.continuous_current_ma.get_ref()
+                ),
+            ));
+        }
         Ok(Motor {
-            resistance_ohm: self.positive(&m.resistance_ohm, "motor.resistance_ohm", "ohm")?,
-            inductance_h: self.positive(&m.inductance_h, "motor.inductance_h", "H")?,
-            torque_constant_nm_per_a: self.positive(
+            resistance_ohm: self.within(&m.resistance_ohm, "motor.resistance_ohm", 0.01, 100.0, "ohm", MOTOR)?,
+            inductance_h: self.within(&m.inductance_h, "motor.inductance_h", 1e-6, 0.1, "H", MOTOR)?,
+            torque_constant_nm_per_a: self.within(
                 &m.torque_constant_nm_per_a,
                 "motor.torque_constant_nm_per_a",
+                1e-4,
+                5.0,
                 "N m/A",
+                MOTOR,
             )?,
-            back_emf_v_s_per_rad: self.positive(&m.back_emf_v_s_per_rad, "motor.back_emf_v_s_per_rad", "V s/rad")?,
-            inertia_kg_m2: self.positive(&m.inertia_kg_m2, "motor.inertia_kg_m2", "kg m^2")?,
-            friction_nm_s_per_rad: self.non_negative(
+            back_emf_v_s_per_rad: self.within(
+                &m.back_emf_v_s_per_rad,
+                "motor.back_emf_v_s_per_rad",
+                1e-4,
+                5.0,
+                "V s/rad",
+                MOTOR,
+            )?,
+            inertia_kg_m2: self.within(&m.inertia_kg_m2, "motor.inertia_kg_m2", 1e-9, 0.01, "kg m^2", MOTOR)?,
+            friction_nm_s_per_rad: self.within(
                 &m.friction_nm_s_per_rad,
                 "motor.friction_nm_s_per_rad",
+                0.0,
+                1.0,
                 "N m s/rad",
+                MOTOR,
             )?,
-            supply_v: self.positive(&m.supply_v, "motor.supply_v", "V")?,
+            supply_v: self.within(&m.supply_v, "motor.supply_v", 5.0, 100.0, "V", "the EPOS2 family runs on 9-70 V")?,
             pole_pairs: self.int_in(&m.pole_pairs, "motor.pole_pairs", 1, 255, "")? as u8,
             continuous_current_ma: self.int_in(
                 &m.continuous_current_ma,
@@ -322,7 +364,7 @@ impl Validator<'_> {
                 "mA",
             )? as u16,
             max_current_ma: self.int_in(&m.max_current_ma, "motor.max_current_ma", 1, 65535, "mA")? as u16,
-            max_speed_rpm: self.int_in(&m.max_speed_rpm, "motor.max_speed_rpm", 1, u32::MAX as i64, "rpm")? as u32,
+            max_speed_rpm: self.int_in(&m.max_speed_rpm, "motor.max_speed_rpm", 1, 100_000, "rpm")? as u32,
             thermal_time_constant_s: {
                 let t = self.positive(&m.thermal_time_constant_s, "motor.thermal_time_constant_s", "s")?;
                 if !(0.1..=6553.5).contains(&t) {
@@ -365,7 +407,14 @@ impl Validator<'_> {
                     format!("method = \"{what}\" needs bandwidth_rad_s (the closed-loop bandwidth in rad/s)"),
                 ));
             };
-            self.positive(w, &format!("{key}.bandwidth_rad_s"), "rad/s")
+            self.within(
+                w,
+                &format!("{key}.bandwidth_rad_s"),
+                0.01,
+                62_832.0,
+                "rad/s",
+                "below the EPOS2's 10 kHz current loop sampling",
+            )
         };
         match g.method.get_ref() {
             RawMethod::Imc if position => Err(self.err(
@@ -534,29 +583,54 @@ impl Validator<'_> {
             },
         };
         let api_token = match &s.api_token {
-            Some(t) if t.get_ref().len() < 16 => {
-                return Err(self.err(t, "supervision.api_token", "a token of at least 16 characters is required"));
+            Some(t) => {
+                super::model::check_api_token(t.get_ref()).map_err(|e| self.err(t, "supervision.api_token", e))?;
+                Some(t.get_ref().clone())
             }
-            t => t.as_ref().map(|t| t.get_ref().clone()),
+            None => None,
         };
         Ok(Supervision {
             flight_cases,
-            max_neighbour_difference_mm: self.positive(
+            max_neighbour_difference_mm: self.within(
                 &s.max_neighbour_difference_mm,
                 "supervision.max_neighbour_difference_mm",
+                0.01,
+                100.0,
                 "mm",
+                SKIN,
             )?,
             neighbours,
             lvdt_trim_per_s: match &s.lvdt_trim_per_s {
-                Some(v) => self.non_negative(v, "supervision.lvdt_trim_per_s", "1/s")?,
+                Some(v) => self.within(
+                    v,
+                    "supervision.lvdt_trim_per_s",
+                    0.0,
+                    20.0,
+                    "1/s",
+                    "an integral trim on the LVDT; faster would fight the drives' own loops",
+                )?,
                 None => 1.0,
             },
             lvdt_trim_max_mm: match &s.lvdt_trim_max_mm {
-                Some(v) => self.non_negative(v, "supervision.lvdt_trim_max_mm", "mm")?,
+                Some(v) => self.within(
+                    v,
+                    "supervision.lvdt_trim_max_mm",
+                    0.0,
+                    5.0,
+                    "mm",
+                    "a trim corrects the skin's compliance, it does not move the wing",
+                )?,
                 None => 0.3,
             },
             reference_tolerance_mm: match &s.reference_tolerance_mm {
-                Some(v) => self.positive(v, "supervision.reference_tolerance_mm", "mm")?,
+                Some(v) => self.within(
+                    v,
+                    "supervision.reference_tolerance_mm",
+                    0.001,
+                    1.0,
+                    "mm",
+                    "an LVDT's agreement with the encoder",
+                )?,
                 None => 0.02,
             },
             fault_reaction,
@@ -615,13 +689,29 @@ impl Validator<'_> {
                     "0 is not accepted: the LVDT sensitivity must be non-zero",
                 ));
             }
-            let offset_mv = self.finite(&d.lvdt.offset_mv, &key("lvdt.offset_mv"))?;
+            let offset_mv = self.within(
+                &d.lvdt.offset_mv,
+                &key("lvdt.offset_mv"),
+                -10_000.0,
+                10_000.0,
+                "mV",
+                "the EPOS2's analog input reads 0..5 V",
+            )?;
+            if !(0.01..=10_000.0).contains(&mv_per_mm.abs()) {
+                return Err(self.err(
+                    &d.lvdt.mv_per_mm,
+                    &key("lvdt.mv_per_mm"),
+                    format!(
+                        "{mv_per_mm} is out of range: accepted 0.01..=10000 mV/mm either sign (an LVDT's sensitivity)"
+                    ),
+                ));
+            }
             let min = match &d.travel_min_mm {
-                Some(v) => self.finite(v, &key("travel_min_mm"))?,
+                Some(v) => self.within(v, &key("travel_min_mm"), -50.0, 50.0, "mm", SKIN)?,
                 None => -3.0,
             };
             let max = match &d.travel_max_mm {
-                Some(v) => self.finite(v, &key("travel_max_mm"))?,
+                Some(v) => self.within(v, &key("travel_max_mm"), -50.0, 50.0, "mm", SKIN)?,
                 None => 3.0,
             };
             if min >= max {

@@ -31,6 +31,9 @@ pub struct FlightCase {
     pub delta_deg: f64,
     /// One per drive, in the order of the configuration.
     pub dy_mm: Vec<f64>,
+    /// Its line in the table's file.
+    #[serde(skip)]
+    pub line: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -58,7 +61,7 @@ impl FlightCaseTable {
 
     pub fn load_file(path: &Path, drives: usize) -> Result<FlightCaseTable, TableError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| TableError {
+        let text = crate::input_file::read_text(path).map_err(|e| TableError {
             file: file.clone(),
             line: 0,
             message: format!("cannot read the flight-case table: {e}"),
@@ -66,7 +69,25 @@ impl FlightCaseTable {
         Self::parse(&text, &file, drives)
     }
 
+    /// The table of a configuration, every row checked as a set-point would be (travel of
+    /// each drive, neighbours' difference) when it is loaded, not when it is pushed.
+    pub fn for_config(config: &crate::config::Config) -> Result<FlightCaseTable, TableError> {
+        let table = Self::load(&config.supervision.flight_cases, config.drives.len())?;
+        for c in &table.cases {
+            if let Err(e) = super::setpoints::check(config, &c.dy_mm) {
+                return Err(TableError {
+                    file: table.source.clone(),
+                    line: c.line,
+                    message: format!("case {}: {e} (every case must be a set-point the wing may take)", c.id),
+                });
+            }
+        }
+        Ok(table)
+    }
+
     pub fn parse(text: &str, file: &str, drives: usize) -> Result<FlightCaseTable, TableError> {
+        // A spreadsheet's byte-order mark is not part of the header.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let header = header(drives);
         let columns = 4 + drives;
         let err = |line: usize, message: String| TableError { file: file.to_string(), line, message };
@@ -124,6 +145,7 @@ impl FlightCaseTable {
                 alpha_deg: num(2)?,
                 delta_deg: num(3)?,
                 dy_mm: (4..columns).map(num).collect::<Result<_, _>>()?,
+                line,
             });
         }
         if !header_seen {
@@ -168,6 +190,27 @@ mod tests {
             assert!(e.to_string().contains(needle), "{e}");
             assert!(e.to_string().starts_with(&format!("t.csv:{line}:")));
         }
+    }
+
+    /// Rows are set-points the wing may take, checked when the table is loaded (a row
+    /// beyond a drive's travel used to be found only when pushed); a spreadsheet's BOM is
+    /// taken; a device is refused at once.
+    #[test]
+    fn rows_are_checked_against_the_travel_and_neighbours_when_loaded() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cases.csv");
+        let mut config = crate::config::builtin();
+        config.supervision.flight_cases = FlightCaseSource::File(path.clone());
+        std::fs::write(&path, format!("\u{feff}{HEADER}\n19,0.15,1.5,0,0.5,0.3,0.5,0.3\n")).unwrap();
+        assert_eq!(FlightCaseTable::for_config(&config).unwrap().cases.len(), 1, "a BOM is no part of the header");
+        std::fs::write(&path, format!("{HEADER}\n19,0.15,1.5,0,0.5,0.3,0.5,0.3\n# c\n20,0.2,0,0,0.5,0.3,5.0,0.3\n"))
+            .unwrap();
+        let e = FlightCaseTable::for_config(&config).unwrap_err();
+        assert_eq!(e.line, 4, "{e}");
+        assert!(e.message.starts_with("case 20: ") && e.message.contains("travel"), "{e}");
+        config.supervision.flight_cases = FlightCaseSource::File("/dev/urandom".into());
+        let e = FlightCaseTable::for_config(&config).unwrap_err();
+        assert!(e.message.contains("not a regular file"), "{e}");
     }
 
     #[test]

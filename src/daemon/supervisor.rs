@@ -216,7 +216,7 @@ pub async fn start(
     opts: StartOptions,
 ) -> Result<SupervisorHandle, StartError> {
     let n = config.drives.len();
-    let table = Arc::new(FlightCaseTable::load(&config.supervision.flight_cases, n)?);
+    let table = Arc::new(FlightCaseTable::for_config(&config)?);
     // The recording starts first: a bad folder is refused before any drive is touched,
     // and the commissioning's frames are in bus.log (the tap is unbounded: they wait
     // there until the shell writes them).

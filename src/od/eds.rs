@@ -122,7 +122,7 @@ pub fn load(path: &Path) -> Result<ObjectDictionary, EdsError> {
 /// Reads an EDS or DCF file and returns the warnings with it.
 pub fn load_checked(path: &Path) -> Result<Loaded, EdsError> {
     let file = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|e| EdsError {
+    let bytes = crate::input_file::read(path).map_err(|e| EdsError {
         file: file.clone(),
         line: 0,
         section: None,

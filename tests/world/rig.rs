@@ -127,7 +127,7 @@ impl World {
             .iter()
             .map(|d| plan::setpoint_pdo(&od, d.node_id, config.control.strategy).unwrap())
             .collect();
-        let table = Arc::new(FlightCaseTable::load(&config.supervision.flight_cases, config.drives.len()).unwrap());
+        let table = Arc::new(FlightCaseTable::for_config(&config).unwrap());
         let core = Core::new(Arc::clone(&config), decoder, rpdos.clone(), Arc::clone(&table), t0);
         let n = config.drives.len();
         let mut w = World {

@@ -35,7 +35,7 @@ fn bench_with(edit: impl FnOnce(&mut Config)) -> Bench {
     let rpdos =
         config.drives.iter().map(|d| plan::setpoint_pdo(&od, d.node_id, config.control.strategy).unwrap()).collect();
     let tpdos = config.drives.iter().map(|d| plan::feedback_pdo(&od, d.node_id).unwrap()).collect();
-    let table = Arc::new(FlightCaseTable::load(&config.supervision.flight_cases, config.drives.len()).unwrap());
+    let table = Arc::new(FlightCaseTable::for_config(&config).unwrap());
     let t = Instant::now();
     Bench { core: Core::new(Arc::clone(&config), decoder, rpdos, table, t), t, tpdos, config }
 }
