@@ -149,6 +149,7 @@ def main():
         check(page.eval(r"/\[\d+\.\d{3} s\]/.test($('log').textContent)"), "event log lines carry timestamps")
         check(page.eval("getComputedStyle(document.querySelector('header')).position") == "sticky",
               "the E-stop bar stays in view")
+        check("Esc" in page.eval("$('estop').textContent"), "the E-STOP button shows its key")
         # Plots a crew can read: the y range follows the data (flight case 19 is 0.3-0.5 mm,
         # the old fixed +-3 mm made it a few pixels), and holds the values shown.
         page.wait("samples.length > 40 && plotRange.length === 4", 5, "the plots are drawn")
