@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The one test command: build, lint, unit and in-process tests, then the real-kernel
+# The one test command: format check, build, lint, docs, unit and in-process tests
+# (the layering check among them: tests/layering.rs), then the real-kernel
 # vcan lane (scripts/vcan-test.sh) and the operator page in headless Chromium
 # (scripts/page-test.sh). Usage: scripts/test.sh   (from any folder)
 # MORPHD_SKIP_VCAN=1 skips the lane, MORPHD_SKIP_PAGE=1 the page test (each says so);
@@ -7,15 +8,30 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# rustfmt and clippy come with rustup's default profile; a minimal toolchain lacks them,
+# and then they are installed here, never skipped.
+component() {
+    local tool=$1 name=$2
+    if ! cargo "$tool" --version >/dev/null 2>&1; then
+        echo "$name is not installed: rustup component add $name"
+        command -v rustup >/dev/null || { echo "no rustup to install $name with: install it, or the $name component"; exit 2; }
+        rustup component add "$name"
+    fi
+}
+
+echo "== rustfmt (the tree as cargo fmt writes it)"
+component fmt rustfmt
+cargo fmt --check
+
 echo "== cargo build (locked)"
 cargo build --locked --all-targets
 
 echo "== clippy (warnings are errors)"
-if cargo clippy --version >/dev/null 2>&1; then
-    cargo clippy --locked --all-targets --features vcan -- -D warnings
-else
-    echo "clippy is not installed here; skipping the lint step"
-fi
+component clippy clippy
+cargo clippy --locked --all-targets --features vcan -- -D warnings
+
+echo "== rustdoc (warnings are errors: broken intra-doc links too)"
+RUSTDOCFLAGS="-D warnings" cargo doc --locked --no-deps --features vcan
 
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

@@ -1,5 +1,7 @@
 //! The morphd binary: parse arguments, run the subcommand, print any error once.
 
+#![deny(unsafe_code)]
+
 use std::process::ExitCode;
 
 use clap::Parser;
@@ -27,6 +29,8 @@ fn init_log(format: morphd::cli::LogFormat) -> tracing_appender::non_blocking::W
     guard
 }
 
+/// (Unsafe allowed: two signal dispositions set before any thread starts.)
+#[allow(unsafe_code)]
 fn main() -> ExitCode {
     let cli = morphd::cli::Cli::parse();
     // A file-size limit (ulimit -f) makes a write fail with EFBIG instead of killing the

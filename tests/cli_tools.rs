@@ -516,14 +516,19 @@ fn run_under_systemd_says_ready_pings_the_watchdog_and_waits_for_a_reset() {
     let t0 = std::time::Instant::now();
     let s = loop {
         let (_, s) = http("GET", "/api/status", "");
-        if s["drives"].as_array().unwrap().iter().all(|d| d["lvdt_mm"].is_number() && d["position_mm"].is_number()) {
+        // Readings, and the heartbeat that says the node is operational (either may come
+        // first after the start).
+        let ready = |d: &serde_json::Value| {
+            d["lvdt_mm"].is_number() && d["position_mm"].is_number() && d["nmt"] == "operational"
+        };
+        if s["drives"].as_array().unwrap().iter().all(ready) {
             break s;
         }
         assert!(t0.elapsed() < std::time::Duration::from_secs(30), "no readings before the reset: {s}");
         std::thread::sleep(std::time::Duration::from_millis(20));
     };
     assert!(
-        s["drives"].as_array().unwrap().iter().all(|d| d["state"] == "switch_on_disabled" && d["nmt"] == "operational"),
+        s["drives"].as_array().unwrap().iter().all(|d| d["state"] == "switch_on_disabled"),
         "readings from disabled drives: {s}"
     );
     assert_eq!(http("POST", "/api/reset", "{}").0, 200);

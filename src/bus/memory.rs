@@ -11,13 +11,7 @@ use tokio::time::Instant;
 use super::error::BusError;
 use crate::canopen::Frame;
 
-/// Bits on the wire of a classic frame with an 11-bit identifier and `len` data bytes,
-/// with worst-case bit stuffing: 47 fixed bits + 8 per byte, plus one stuff bit per 4
-/// bits of the 34 + 8 len stuffed bits. 8 bytes: 135 bits.
-pub fn frame_bits(len: usize) -> u32 {
-    let stuffed = 34 + 8 * len as u32;
-    47 + 8 * len as u32 + (stuffed - 1) / 4
-}
+pub use crate::canopen::frame::frame_bits;
 
 #[derive(Debug)]
 struct Hub {

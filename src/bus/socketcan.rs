@@ -43,26 +43,15 @@ impl std::fmt::Debug for SocketCanPort {
 const ERROR_MASK: u32 = libc::CAN_ERR_BUSOFF | libc::CAN_ERR_CRTL | libc::CAN_ERR_RESTARTED;
 
 impl SocketCanPort {
+    /// (Unsafe allowed: registering the socket with tokio's reactor, below.)
+    #[allow(unsafe_code)]
     pub fn open(iface: &str) -> Result<Self, BusError> {
         check_interface_name(iface)?;
         let io = |e| BusError::from_io(iface, e);
         let socket = socketcan::CanSocket::open(iface).map_err(io)?;
         socket.set_nonblocking(true).map_err(io)?;
         socket.set_error_filter(ERROR_MASK).map_err(io)?;
-        let on: libc::c_int = 1;
-        // SAFETY: a valid socket and a c_int option value of the size given.
-        let r = unsafe {
-            libc::setsockopt(
-                socket.as_raw_fd(),
-                libc::SOL_SOCKET,
-                libc::SO_RXQ_OVFL,
-                (&on as *const libc::c_int).cast(),
-                size_of::<libc::c_int>() as libc::socklen_t,
-            )
-        };
-        if r != 0 {
-            return Err(io(std::io::Error::last_os_error()));
-        }
+        nix::sys::socket::setsockopt(&socket, nix::sys::socket::sockopt::RxqOvfl, &1).map_err(|e| io(e.into()))?;
         // SAFETY: the socket owns its descriptor, which stays open and the same until the
         // AsyncFd (which owns the socket) is dropped.
         let socket = unsafe { AsyncFd::register(socket) }.map_err(|e| io(e.into_parts().1))?;
@@ -81,21 +70,8 @@ impl SocketCanPort {
 
     /// Sets the socket's receive buffer (`SO_RCVBUF`); tests make it small to provoke drops.
     pub fn set_receive_buffer(&self, bytes: usize) -> Result<(), BusError> {
-        let v = bytes as libc::c_int;
-        // SAFETY: as in `open`.
-        let r = unsafe {
-            libc::setsockopt(
-                self.socket.as_raw_fd(),
-                libc::SOL_SOCKET,
-                libc::SO_RCVBUF,
-                (&v as *const libc::c_int).cast(),
-                size_of::<libc::c_int>() as libc::socklen_t,
-            )
-        };
-        if r != 0 {
-            return Err(BusError::from_io(&self.iface, std::io::Error::last_os_error()));
-        }
-        Ok(())
+        nix::sys::socket::setsockopt(self.socket.get_ref(), nix::sys::socket::sockopt::RcvBuf, &bytes)
+            .map_err(|e| BusError::from_io(&self.iface, e.into()))
     }
 
     pub async fn send(&self, frame: Frame) -> Result<(), BusError> {
@@ -164,6 +140,9 @@ pub fn interface_up(iface: &str) -> Result<bool, BusError> {
 }
 
 /// One `recvmsg`: the frame and, when the kernel attached it, its drop counter.
+/// (Unsafe allowed: the frame is read straight into libc's `can_frame`, which the
+/// socketcan crate converts, and the control message walked with the CMSG macros.)
+#[allow(unsafe_code)]
 fn read_with_drops(fd: std::os::fd::RawFd) -> std::io::Result<(libc::can_frame, Option<u32>)> {
     // SAFETY: can_frame is plain old data; all-zero is a valid value.
     let mut frame: libc::can_frame = unsafe { std::mem::zeroed() };

@@ -5,11 +5,24 @@
 //! deadline (nanosecond resolution, woken through tokio's reactor, no spinning). Tests on
 //! tokio's paused clock use tokio's timer (a timerfd knows nothing of a paused clock).
 
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::os::fd::{AsFd, AsRawFd, RawFd};
 use std::time::Duration;
 
+use nix::sys::time::TimeSpec;
+use nix::sys::timerfd::{ClockId, Expiration, TimerFd, TimerFlags, TimerSetTimeFlags};
 use tokio::io::unix::AsyncFd;
 use tokio::time::Instant;
+
+/// A timerfd as tokio's reactor takes it (nix's `TimerFd` is `AsFd`, tokio wants
+/// `AsRawFd`); nix makes the syscalls.
+#[derive(Debug)]
+pub struct Tfd(TimerFd);
+
+impl AsRawFd for Tfd {
+    fn as_raw_fd(&self) -> RawFd {
+        self.0.as_fd().as_raw_fd()
+    }
+}
 
 #[derive(Debug)]
 pub enum Timer {
@@ -18,32 +31,31 @@ pub enum Timer {
     /// A timerfd (real time only), armed at every wait. (Re-arming only when the deadline
     /// changed was tried: in the vcan lane it cut SDO round trips from 2,000/s to 320/s,
     /// for a reason not found; the simple way stays.)
-    Precise(AsyncFd<OwnedFd>),
+    Precise(AsyncFd<Tfd>),
 }
 
 fn monotonic_now() -> Duration {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime fills the timespec it is given.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC).map(Duration::from).unwrap_or_default()
 }
 
 impl Timer {
     /// A timerfd, or tokio's timer if the kernel refuses one (said in the log).
+    /// (Unsafe allowed: registering the descriptor with tokio's reactor.)
+    #[allow(unsafe_code)]
     pub fn precise() -> Timer {
-        // SAFETY: plain syscall; the descriptor is owned below.
-        let fd = unsafe { libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_NONBLOCK | libc::TFD_CLOEXEC) };
-        if fd < 0 {
-            tracing::warn!("no timerfd ({}): the bus driver uses tokio's 1 ms timer", std::io::Error::last_os_error());
-            return Timer::Tokio;
-        }
-        // SAFETY: fd is a new, valid descriptor that nothing else owns.
-        let owned = unsafe { OwnedFd::from_raw_fd(fd) };
-        // SAFETY: the OwnedFd keeps the descriptor open and the same until the AsyncFd
-        // (its owner) is dropped.
-        match unsafe { AsyncFd::register(owned) } {
+        let fd = match TimerFd::new(ClockId::CLOCK_MONOTONIC, TimerFlags::TFD_NONBLOCK | TimerFlags::TFD_CLOEXEC) {
+            Ok(fd) => fd,
+            Err(e) => {
+                tracing::warn!("no timerfd ({e}): the bus driver uses tokio's 1 ms timer");
+                return Timer::Tokio;
+            }
+        };
+        // SAFETY: the TimerFd owns its descriptor, which stays open and the same until the
+        // AsyncFd (its owner) is dropped.
+        match unsafe { AsyncFd::register(Tfd(fd)) } {
             Ok(a) => Timer::Precise(a),
             Err(e) => {
+                let e = e.into_parts().1;
                 tracing::warn!("timerfd not usable ({e}): the bus driver uses tokio's 1 ms timer");
                 Timer::Tokio
             }
@@ -60,27 +72,16 @@ impl Timer {
                 if wait.is_zero() {
                     return;
                 }
-                let at = monotonic_now() + wait;
-                let spec = libc::itimerspec {
-                    it_interval: libc::timespec { tv_sec: 0, tv_nsec: 0 },
-                    it_value: libc::timespec { tv_sec: at.as_secs() as libc::time_t, tv_nsec: at.subsec_nanos() as _ },
-                };
-                // SAFETY: a timerfd we own; a valid itimerspec.
-                let r = unsafe {
-                    libc::timerfd_settime(fd.as_raw_fd(), libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut())
-                };
-                if r != 0 {
+                let at = TimeSpec::from_duration(monotonic_now() + wait);
+                if fd.get_ref().0.set(Expiration::OneShot(at), TimerSetTimeFlags::TFD_TIMER_ABSTIME).is_err() {
                     return tokio::time::sleep_until(deadline).await;
                 }
                 loop {
                     let Ok(mut guard) = fd.readable().await else {
                         return tokio::time::sleep_until(deadline).await;
                     };
-                    let mut expirations = 0u64;
-                    // SAFETY: reading the 8-byte expiration count into a u64.
-                    let n =
-                        unsafe { libc::read(fd.as_raw_fd(), (&mut expirations as *mut u64).cast(), size_of::<u64>()) };
-                    if n == size_of::<u64>() as isize {
+                    // The expiration count read (non-blocking: EAGAIN until it fired).
+                    if guard.get_inner().0.wait().is_ok() {
                         return;
                     }
                     guard.clear_ready();

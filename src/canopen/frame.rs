@@ -5,6 +5,15 @@ use std::fmt;
 
 use super::CobId;
 
+/// Bits on the wire of a classic frame with an 11-bit identifier and `len` data bytes,
+/// with worst-case bit stuffing: 47 fixed bits + 8 per byte, plus one stuff bit per 4
+/// bits of the 34 + 8 len stuffed bits. 8 bytes: 135 bits. (Pure arithmetic: the bus
+/// model and the API's bus budget both use it.)
+pub fn frame_bits(len: usize) -> u32 {
+    let stuffed = 34 + 8 * len as u32;
+    47 + 8 * len as u32 + (stuffed - 1) / 4
+}
+
 /// A CAN 2.0A data frame (up to 8 bytes). Remote frames are flagged, not dropped.
 #[derive(Clone, Copy, PartialEq, Eq, Hash)]
 pub struct Frame {

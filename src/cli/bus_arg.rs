@@ -17,7 +17,7 @@ pub const MEMORY_BUS: &str = "mem";
 #[derive(Debug, Clone, clap::Args)]
 pub struct BusArg {
     /// CAN interface (can0, vcan0, ...), or `mem` for an in-process bus with the
-    /// configured drives simulated on it. Default: [bus] interface of the configuration.
+    /// configured drives simulated on it. Default: the `[bus]` interface of the configuration.
     #[arg(long, value_name = "IFACE")]
     pub bus: Option<String>,
 }

@@ -108,7 +108,7 @@ pub struct ConfigArg {
     /// Configuration file (default: the built-in configs/wing.toml).
     #[arg(long, short = 'c', value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Who closes the position loop, over the configuration's [control] strategy:
+    /// Who closes the position loop, over the configuration's `[control]` strategy:
     /// drive_position (profile position mode on the drive) or host_cascade (velocity mode
     /// on the drive, the paper's position P loop closed by morphd at every SYNC).
     #[arg(long, value_name = "STRATEGY", value_parser = parse_strategy)]

@@ -59,6 +59,8 @@ fn rlimit(r: nix::sys::resource::Resource) -> (Option<u64>, Option<u64>) {
 }
 
 /// Sets the calling thread's policy: SCHED_FIFO at `priority`, or SCHED_OTHER (0).
+/// (nix has no sched_setscheduler.)
+#[allow(unsafe_code)]
 fn set_policy(policy: libc::c_int, priority: i32) -> Result<(), nix::errno::Errno> {
     let param = libc::sched_param { sched_priority: priority };
     // SAFETY: a plain syscall on the calling thread (pid 0) with a valid sched_param.

@@ -17,7 +17,7 @@ use crate::daemon::supervisor::{self, StartOptions, SupervisorHandle};
 #[derive(Debug, Clone, clap::Args)]
 pub struct ListenArgs {
     /// Address of the control API, IP:PORT or localhost:PORT (loopback unless a token
-    /// is configured; [::1]:8080 for IPv6).
+    /// is configured; `[::1]:8080` for IPv6).
     #[arg(long, default_value = "127.0.0.1:8080", value_parser = parse_listen)]
     pub listen: SocketAddr,
     /// A host name the API answers to besides IP addresses and localhost (as the

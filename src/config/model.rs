@@ -45,7 +45,7 @@ pub struct Sim {
     /// Seed of the noise; each node adds its node id.
     pub seed: u64,
     /// Faults the simulated drives start with, as (node, fault).
-    pub faults: Vec<(NodeId, crate::sim::faults::Fault)>,
+    pub faults: Vec<(NodeId, crate::model::faults::Fault)>,
 }
 
 impl Default for Sim {

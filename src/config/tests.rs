@@ -189,7 +189,7 @@ fn sim_faults_from_the_configuration() {
     assert_eq!(c.sim.faults.len(), 2);
     assert_eq!(
         c.sim.faults[0],
-        (crate::canopen::NodeId::new(2).unwrap(), crate::sim::faults::Fault::DropSdoReplies(3))
+        (crate::canopen::NodeId::new(2).unwrap(), crate::model::faults::Fault::DropSdoReplies(3))
     );
     let e = bad(|t| t.replace("# faults = [\"2:drop-sdo:3\"", "faults = [\"2:explode\""));
     assert_eq!(e.key, "sim.faults");

@@ -241,7 +241,9 @@ impl Validator<'_> {
                 Some(list) => list
                     .get_ref()
                     .iter()
-                    .map(|f| crate::sim::faults::Fault::parse_for_node(f).map_err(|e| self.err(list, "sim.faults", e)))
+                    .map(|f| {
+                        crate::model::faults::Fault::parse_for_node(f).map_err(|e| self.err(list, "sim.faults", e))
+                    })
                     .collect::<R<Vec<_>>>()?,
             },
         })

@@ -7,7 +7,8 @@ pub mod events;
 pub mod feedback;
 pub mod flight_cases;
 pub mod history;
-pub mod plan;
+/// The drive plan lives below both `daemon` and `sim` (the gain check plans the drive too).
+pub use crate::drive_plan as plan;
 pub mod procedures;
 pub mod recorder;
 pub mod recording_dir;

@@ -35,27 +35,7 @@ pub fn setpoint_header(drives: usize) -> String {
     h
 }
 
-/// What the recorder wrote, for the status and the shutdown message.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct Counts {
-    pub frames_received: u64,
-    pub frames_written: u64,
-    pub feedback_rows: u64,
-    pub setpoint_rows: u64,
-    pub event_rows: u64,
-    /// Frames the kernel dropped on the bus before morphd read them (`SO_RXQ_OVFL`):
-    /// they are in no count above, and the recording is incomplete when this is not 0.
-    pub kernel_drops: u64,
-    /// Recording stopped at a failed write (disk full): the files end there.
-    pub failed: bool,
-}
-
-impl Counts {
-    /// Every frame that reached the interface is in `bus.log`.
-    pub fn complete(&self) -> bool {
-        self.kernel_drops == 0 && !self.failed && self.frames_written == self.frames_received
-    }
-}
+pub use super::status::Counts;
 
 /// A file written in whole lines: lines are buffered and written in chunks; when a write
 /// fails (disk full, a file-size limit), the file is cut back to the end of the last line

@@ -123,7 +123,7 @@ fn gain_values(rows: &[GainRow], scale: impl Fn(Loop) -> f64) -> Vec<(ObjectInde
 
 /// Everything commissioning writes to the first drive, with these gain values.
 fn params(config: &Config, gains: Vec<(ObjectIndex, Value)>) -> Vec<(ObjectIndex, Value)> {
-    let (before, after) = crate::daemon::plan::drive_params(config, &config.drives[0]);
+    let (before, after) = crate::drive_plan::drive_params(config, &config.drives[0]);
     let mut out: Vec<(ObjectIndex, Value)> = before.into_iter().map(|p| (p.object, p.value)).collect();
     out.extend(gains);
     out.extend(after.into_iter().map(|p| (p.object, p.value)));

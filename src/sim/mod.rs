@@ -7,7 +7,9 @@ pub mod check;
 pub mod control;
 pub mod drive;
 pub mod epos2;
-pub mod faults;
+/// The faults the simulated drives take (defined in `model`, so the configuration can
+/// name them without importing `sim`).
+pub use crate::model::faults;
 pub mod lvdt;
 pub mod node;
 pub mod offline;

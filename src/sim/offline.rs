@@ -16,7 +16,7 @@ use crate::canopen::{NodeId, ObjectIndex};
 use crate::cia402::controlword as cw;
 use crate::config::Config;
 use crate::config::{Feedback, Strategy};
-use crate::daemon::core::host_loop;
+use crate::drive_plan::host_loop;
 use crate::gains::table::{checked_values, factor_of};
 use crate::gains::{Factors, GainError, Loop, SiLoop, Term, gain_table};
 use crate::od::ObjectDictionary;
@@ -169,7 +169,7 @@ pub fn run_epos2(
         store.set(*o, v.clone());
     }
     let host = config.control.strategy == Strategy::HostCascade;
-    store.set(drive::MODE, Value::Signed(i64::from(crate::daemon::plan::mode_of(config.control.strategy))));
+    store.set(drive::MODE, Value::Signed(i64::from(crate::drive_plan::mode_of(config.control.strategy))));
     let counts_per_rev = config.mechanism.encoder_counts_per_rev;
     let axis = Axis::new(Plant::from_config(config), config.sim.time_step.as_secs_f64(), counts_per_rev);
     let mut d = Drive::new(axis, counts_per_rev);

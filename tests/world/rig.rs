@@ -299,7 +299,7 @@ impl World {
         if self.link_down && from == From::Host {
             return;
         }
-        let bits = morphd::bus::memory::frame_bits(f.len());
+        let bits = morphd::canopen::frame::frame_bits(f.len());
         let start = self.bus_free.max(self.now);
         let end =
             start + Duration::from_nanos(u64::from(bits) * 1_000_000_000 / u64::from(self.config.bus.bitrate.max(1)));

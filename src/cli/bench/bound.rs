@@ -4,7 +4,7 @@
 //! at a time), each round trip costing its request and its response on the wire (SDO
 //! frames are always 8 bytes) plus the drive's reaction time.
 
-use crate::bus::memory::frame_bits;
+use crate::canopen::frame::frame_bits;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bound {

@@ -9,7 +9,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::bus::memory::frame_bits;
+use crate::canopen::frame::frame_bits;
 use crate::config::{Config, Strategy};
 
 /// The shortest interval between two admitted setpoints.

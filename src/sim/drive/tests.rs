@@ -7,7 +7,7 @@ use crate::sim::offline::{Epos2Run, Scenario, run_epos2};
 
 fn one_mm_move(c: &Config, seconds: f64) -> Epos2Run {
     let od = std::sync::Arc::new(crate::od::epos2());
-    let plan = crate::daemon::plan::plan(c, &od, &c.drives[0]).expect("commissionable");
+    let plan = crate::drive_plan::plan(c, &od, &c.drives[0]).expect("commissionable");
     let params: Vec<_> = plan.params.iter().map(|p| (p.object, p.value.clone())).collect();
     run_epos2(c, od, &params, Scenario::Step { height_mm: 1.0, at_s: 0.1 }, seconds, 0.001, None)
 }

@@ -2,6 +2,8 @@
 //! against the object dictionary before anything is sent: motor data, sensor, converted
 //! gains, limits, profile, heartbeat, mode, and the PDO mapping the daemon needs.
 
+pub mod host_loop;
+
 use canopen_rs::TransmissionType;
 
 use crate::canopen::pdo::{Direction, PdoConfig, PdoError, PdoMap};
