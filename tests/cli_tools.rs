@@ -601,6 +601,10 @@ fn a_recording_out_of_space_stops_at_a_line_boundary_and_says_so() {
     let records = morphd::bus::candump::read_all(log.as_bytes(), "bus.log").expect("every line a record");
     let summary = out(&o).lines().find(|l| l.starts_with("recording closed")).unwrap().to_string();
     assert!(summary.contains(&format!("{} of ", records.len())), "the count is what is in the file: {summary}");
+    // The report of that recording says it was cut short (no closing line in events.jsonl).
+    let r = morphd(&["report", rec.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", err(&r));
+    assert!(err(&r).contains("the recording was cut short"), "{}", err(&r));
 }
 
 /// `morphd report` on a recorded demo run: one self-contained HTML file with a plot per
