@@ -14,6 +14,7 @@ pub mod canopen;
 pub mod cia402;
 pub mod cli;
 pub mod config;
+pub mod cpu_time;
 pub mod daemon;
 pub mod drive_plan;
 pub mod gains;

@@ -53,7 +53,7 @@ impl BusError {
 
 /// Checks a Linux interface name (IFNAMSIZ - 1 bytes, no '/' or whitespace).
 pub fn check_interface_name(iface: &str) -> Result<(), BusError> {
-    if iface.is_empty() || iface.len() > 15 || iface.contains(['/', ' ', '\t', '\n']) {
+    if !crate::wire::is_interface_name(iface) {
         return Err(BusError::BadName { iface: iface.to_string() });
     }
     Ok(())

@@ -83,9 +83,8 @@ fn sdo(data: &[u8], request: bool, od: Option<&ObjectDictionary>) -> String {
     }
     let p: [u8; 8] = data.try_into().expect("8 bytes");
     let at = wire::object_of(&p);
-    let expedited = p[0] & 0x02 != 0;
+    let expedited = wire::expedited_data(&p);
     let sized = p[0] & 0x01 != 0;
-    let exp_len = if sized { 4 - ((p[0] >> 2) & 3) as usize } else { 4 };
     let size = u32::from_le_bytes([p[4], p[5], p[6], p[7]]);
     let seg = || {
         let n = 7 - ((p[0] >> 1) & 7) as usize;
@@ -99,8 +98,8 @@ fn sdo(data: &[u8], request: bool, od: Option<&ObjectDictionary>) -> String {
     if request {
         match Cc::of(p[0]) {
             Cc::Abort => format!("abort {} {}", name(od, at), AbortCode(size)),
-            Cc::InitiateDownload if expedited => {
-                format!("write {} = {}", name(od, at), value_of(od, at, &p[4..4 + exp_len]))
+            Cc::InitiateDownload if expedited.is_some() => {
+                format!("write {} = {}", name(od, at), value_of(od, at, expedited.unwrap_or_default()))
             }
             Cc::InitiateDownload => segmented("write"),
             Cc::InitiateUpload => format!("read {}", name(od, at)),
@@ -114,8 +113,8 @@ fn sdo(data: &[u8], request: bool, od: Option<&ObjectDictionary>) -> String {
         match Sc::of(p[0]) {
             Sc::Abort => format!("abort {} {}", name(od, at), AbortCode(size)),
             Sc::InitiateDownload => format!("write {} ok", name(od, at)),
-            Sc::InitiateUpload if expedited => {
-                format!("read {} = {}", name(od, at), value_of(od, at, &p[4..4 + exp_len]))
+            Sc::InitiateUpload if expedited.is_some() => {
+                format!("read {} = {}", name(od, at), value_of(od, at, expedited.unwrap_or_default()))
             }
             Sc::InitiateUpload => segmented("read"),
             Sc::UploadSegment => format!("upload segment, {}", seg()),

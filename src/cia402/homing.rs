@@ -106,9 +106,9 @@ impl Homing {
         if self.phase != Phase::Poll {
             return;
         }
-        if word & sw::BIT13 != 0 {
+        if word & sw::HOMING_ERROR != 0 {
             self.fail(HomingError::Error(word));
-        } else if word & sw::BIT12 != 0 {
+        } else if word & sw::HOMING_ATTAINED != 0 {
             self.phase = Phase::EndStart;
         } else if now >= self.deadline {
             self.fail(HomingError::Timeout(self.timeout));

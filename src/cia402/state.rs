@@ -18,10 +18,15 @@ pub mod statusword {
     pub const REMOTE: u16 = 1 << 9;
     pub const TARGET_REACHED: u16 = 1 << 10;
     pub const INTERNAL_LIMIT: u16 = 1 << 11;
-    /// Profile position: set-point acknowledge. Homing: homing attained.
-    pub const BIT12: u16 = 1 << 12;
-    /// Profile position / position mode: following error. Homing: homing error.
-    pub const BIT13: u16 = 1 << 13;
+    // Bits 12 and 13 are operation-mode specific (CiA 402): one name per meaning.
+    /// Profile position: set-point acknowledge.
+    pub const SET_POINT_ACKNOWLEDGE: u16 = 1 << 12;
+    /// Homing: homing attained (the same bit as `SET_POINT_ACKNOWLEDGE`).
+    pub const HOMING_ATTAINED: u16 = 1 << 12;
+    /// Profile position, position mode: following error.
+    pub const FOLLOWING_ERROR: u16 = 1 << 13;
+    /// Homing: homing error (the same bit as `FOLLOWING_ERROR`).
+    pub const HOMING_ERROR: u16 = 1 << 13;
 }
 
 /// Controlword bits and the command words a master sends.
@@ -61,6 +66,18 @@ pub enum State {
 }
 
 impl State {
+    /// Every state of the CiA 402 machine, in the standard's order.
+    pub const ALL: [State; 8] = [
+        State::NotReadyToSwitchOn,
+        State::SwitchOnDisabled,
+        State::ReadyToSwitchOn,
+        State::SwitchedOn,
+        State::OperationEnabled,
+        State::QuickStopActive,
+        State::FaultReactionActive,
+        State::Fault,
+    ];
+
     /// The state a statusword shows (CiA 402 table of statusword patterns).
     pub fn from_statusword(sw: u16) -> State {
         match (sw & 0x004F, sw & 0x006F) {
@@ -206,16 +223,7 @@ mod tests {
 
     #[test]
     fn statusword_patterns_round_trip() {
-        for s in [
-            NotReadyToSwitchOn,
-            SwitchOnDisabled,
-            ReadyToSwitchOn,
-            SwitchedOn,
-            OperationEnabled,
-            QuickStopActive,
-            FaultReactionActive,
-            Fault,
-        ] {
+        for s in State::ALL {
             // Other bits (voltage enabled, remote, target reached) do not change the state.
             let sw = s.statusword_bits() | statusword::REMOTE | statusword::TARGET_REACHED;
             let sw = if s == QuickStopActive { sw } else { sw | statusword::VOLTAGE_ENABLED };

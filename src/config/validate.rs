@@ -261,8 +261,7 @@ impl Validator<'_> {
 
     fn bus(&self, b: &RawBus) -> R<Bus> {
         let name = b.interface.get_ref();
-        // Linux interface names are at most 15 bytes (IFNAMSIZ - 1), without '/' or blanks.
-        if name.is_empty() || name.len() > 15 || name.contains(['/', ' ', '\t']) {
+        if !crate::wire::is_interface_name(name) {
             return Err(self.err(
                 &b.interface,
                 "bus.interface",

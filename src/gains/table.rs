@@ -163,8 +163,6 @@ pub enum GainError {
     MissingObject { object: ObjectIndex, what: String },
     #[error("{object} ({what}) is {data_type}, not an integer type a gain can be written to")]
     NotInteger { object: ObjectIndex, what: String, data_type: crate::od::DataType },
-    #[error("{0}")]
-    OutOfRange(OutOfRange),
 }
 
 /// Every gain that does not fit its object.

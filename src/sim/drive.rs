@@ -394,18 +394,18 @@ impl Drive {
         match mode {
             MODE_HOMING => {
                 if self.homing == Homing::Attained {
-                    word |= sw::BIT12;
+                    word |= sw::HOMING_ATTAINED;
                 }
                 if self.homing == Homing::Error {
-                    word |= sw::BIT13;
+                    word |= sw::HOMING_ERROR;
                 }
             }
             _ => {
                 if self.set_point_ack {
-                    word |= sw::BIT12;
+                    word |= sw::SET_POINT_ACKNOWLEDGE;
                 }
                 if self.following_error {
-                    word |= sw::BIT13;
+                    word |= sw::FOLLOWING_ERROR;
                 }
             }
         }

@@ -106,17 +106,6 @@ pub fn spawn_thread(
     Ok(SimHandle { tx })
 }
 
-/// The CPU time (user + system) of the calling thread (`RUSAGE_THREAD`) or the process
-/// (`RUSAGE_SELF`).
-pub fn cpu_time(who: nix::sys::resource::UsageWho) -> Option<Duration> {
-    let u = nix::sys::resource::getrusage(who).ok()?;
-    let tv = |t: nix::sys::time::TimeVal| {
-        Duration::from_secs(u64::try_from(t.tv_sec()).unwrap_or(0))
-            + Duration::from_micros(u64::try_from(t.tv_usec()).unwrap_or(0))
-    };
-    Some(tv(u.user_time()) + tv(u.system_time()))
-}
-
 async fn run(
     mut port: Link,
     mut sims: Vec<SimNode>,
@@ -169,7 +158,7 @@ async fn run(
                     let _ = reply.send(snap);
                 }
                 Some(SimCommand::CpuTime(reply)) => {
-                    let _ = reply.send(if own_thread { cpu_time(nix::sys::resource::UsageWho::RUSAGE_THREAD) } else { None });
+                    let _ = reply.send(if own_thread { crate::cpu_time::cpu_time(crate::cpu_time::UsageWho::RUSAGE_THREAD) } else { None });
                 }
             },
             () = timer => {

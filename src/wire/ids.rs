@@ -3,6 +3,12 @@
 use std::fmt;
 use std::str::FromStr;
 
+/// The one rule for a Linux interface name (IFNAMSIZ - 1 = 15 bytes at most, no '/' or
+/// whitespace): the configuration's `[bus] interface` and every `--bus` take it.
+pub fn is_interface_name(name: &str) -> bool {
+    !name.is_empty() && name.len() <= 15 && !name.contains(|c: char| c == '/' || c.is_whitespace())
+}
+
 /// A CANopen node id, 1..=127 (CiA 301: 0 is broadcast in NMT only, never a node).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct NodeId(u8);

@@ -5,5 +5,5 @@
 pub mod ids;
 pub mod value;
 
-pub use ids::{CobId, CobIdError, NodeId, NodeIdError, ObjectIndex};
+pub use ids::{CobId, CobIdError, NodeId, NodeIdError, ObjectIndex, is_interface_name};
 pub use value::{DataType, Value, ValueError};

@@ -411,12 +411,10 @@ fn step(node: NodeId, config: &SdoConfig, a: &mut Active, p: &Payload) -> Step {
     match &mut a.state {
         State::UploadInitiate => match cs {
             Sc::InitiateUpload => {
-                let expedited = p[0] & 0x02 != 0;
                 let sized = p[0] & 0x01 != 0;
-                if expedited {
-                    // 0x42 (unsized) carries 4 bytes; the caller knows the type's size.
-                    let len = if sized { 4 - ((p[0] >> 2) & 0x03) as usize } else { 4 };
-                    return Step::Finish(Ok(SdoReply::Uploaded(p[4..4 + len].to_vec())));
+                // 0x42 (unsized) carries 4 bytes; the caller knows the type's size.
+                if let Some(data) = wire::expedited_data(p) {
+                    return Step::Finish(Ok(SdoReply::Uploaded(data.to_vec())));
                 }
                 let size = sized.then(|| u32::from_le_bytes([p[4], p[5], p[6], p[7]]) as usize);
                 if let Some(s) = size.filter(|&s| s > config.max_upload) {

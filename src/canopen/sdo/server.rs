@@ -274,11 +274,9 @@ impl SdoServer {
 
     fn initiate_download(&mut self, p: &Payload, access: &mut impl ObjectAccess) -> Payload {
         let at = wire::object_of(p);
-        let expedited = p[0] & 0x02 != 0;
         let sized = p[0] & 0x01 != 0;
-        if expedited {
-            let len = if sized { 4 - ((p[0] >> 2) & 0x03) as usize } else { 4 };
-            return match access.write(at, &p[4..4 + len]) {
+        if let Some(data) = wire::expedited_data(p) {
+            return match access.write(at, data) {
                 Ok(()) => wire::download_response(at),
                 Err(code) => wire::abort(at, code),
             };

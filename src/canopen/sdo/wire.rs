@@ -78,6 +78,17 @@ fn addr(at: ObjectIndex) -> Address {
     Address::new(at.index, at.sub)
 }
 
+/// The data of an expedited initiate frame (download request, upload response): bytes
+/// 4.. of the payload, `4 - n` of them when bit 0 says the size is indicated (n in bits
+/// 2-3), all four when not (the reader knows the type's size); `None` when not expedited.
+pub fn expedited_data(p: &Payload) -> Option<&[u8]> {
+    if p[0] & 0x02 == 0 {
+        return None;
+    }
+    let len = if p[0] & 0x01 != 0 { 4 - ((p[0] >> 2) & 0x03) as usize } else { 4 };
+    Some(&p[4..4 + len])
+}
+
 /// The object a frame of the initiate or abort kind names.
 pub fn object_of(p: &Payload) -> ObjectIndex {
     ObjectIndex::new(u16::from_le_bytes([p[1], p[2]]), p[3])

@@ -131,7 +131,7 @@ pub fn figures(timeline: &[(Instant, Frame)], nodes: &[u8], period: Duration, rp
 
 /// The process's CPU time so far (user + system).
 fn cpu_time() -> Duration {
-    crate::sim::runner::cpu_time(nix::sys::resource::UsageWho::RUSAGE_SELF).unwrap_or_default()
+    crate::cpu_time::cpu_time(crate::cpu_time::UsageWho::RUSAGE_SELF).unwrap_or_default()
 }
 
 /// What the watcher saw, and the CPU time its thread used.
@@ -177,7 +177,7 @@ fn watch_on_own_thread(
                     sync_sent.push(t.wall);
                 }
             }
-            let cpu = crate::sim::runner::cpu_time(nix::sys::resource::UsageWho::RUSAGE_THREAD).unwrap_or_default();
+            let cpu = crate::cpu_time::cpu_time(crate::cpu_time::UsageWho::RUSAGE_THREAD).unwrap_or_default();
             let _ = tx.send(Watched { timeline, sync_sent, cpu });
         });
     })?;

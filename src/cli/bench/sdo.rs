@@ -25,7 +25,7 @@ pub struct SdoArgs {
 
 /// The process's CPU time so far (user + system).
 fn process_cpu() -> std::time::Duration {
-    crate::sim::runner::cpu_time(nix::sys::resource::UsageWho::RUSAGE_SELF).unwrap_or_default()
+    crate::cpu_time::cpu_time(crate::cpu_time::UsageWho::RUSAGE_SELF).unwrap_or_default()
 }
 
 pub fn run(args: &SdoArgs) -> anyhow::Result<ExitCode> {

@@ -59,21 +59,21 @@ pub enum Job {
 
 impl Job {
     fn name(&self) -> &'static str {
-        match self {
-            Job::Homing(_) => "homing",
-            Job::Reset { .. } => "a reset",
-            Job::Recommission(_) => "re-commissioning",
-            Job::Rereference(_) => "re-referencing",
-        }
+        self.names().1
     }
 
     /// Its name in the status (`Status::job`).
     fn code(&self) -> &'static str {
+        self.names().0
+    }
+
+    /// (its code in the status, its name in a sentence), in one table.
+    fn names(&self) -> (&'static str, &'static str) {
         match self {
-            Job::Homing(_) => "homing",
-            Job::Reset { .. } => "reset",
-            Job::Recommission(_) => "recommissioning",
-            Job::Rereference(_) => "rereferencing",
+            Job::Homing(_) => ("homing", "homing"),
+            Job::Reset { .. } => ("reset", "a reset"),
+            Job::Recommission(_) => ("recommissioning", "re-commissioning"),
+            Job::Rereference(_) => ("rereferencing", "re-referencing"),
         }
     }
 }

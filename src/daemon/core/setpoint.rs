@@ -79,7 +79,7 @@ impl Core {
         if self.host() {
             return;
         }
-        let step = self.handshake.observe(i, statusword & sw::BIT12 != 0, now);
+        let step = self.handshake.observe(i, statusword & sw::SET_POINT_ACKNOWLEDGE != 0, now);
         if step != Step::Nothing {
             let node = self.drives[i].node;
             let frames = self.rpdo_frames(cw::ENABLE_OPERATION_CMD | cw::CHANGE_IMMEDIATELY, &self.sent, Some(&[node]));

@@ -112,7 +112,7 @@ fn controlword(f: &Frame) -> u16 {
 const ENABLED: u16 = 0x0237;
 const ENABLED_REACHED: u16 = 0x0637;
 
-const ACKED: u16 = ENABLED | sw::BIT12;
+const ACKED: u16 = ENABLED | sw::SET_POINT_ACKNOWLEDGE;
 
 #[test]
 fn a_setpoint_goes_out_as_one_rpdo_per_drive_with_no_extra_sync_and_each_bit_drops_at_its_acknowledge() {
@@ -227,7 +227,7 @@ impl Drives402 {
         self.b.t += self.b.config.network.sync_period;
         let mut words = Vec::new();
         for i in 0..self.b.drives() {
-            words.push(ENABLED | if self.ack[i] { sw::BIT12 } else { 0 });
+            words.push(ENABLED | if self.ack[i] { sw::SET_POINT_ACKNOWLEDGE } else { 0 });
             assert!(self.inbox[i].len() <= 1, "drive {i} got {} RPDO1s between two SYNCs", self.inbox[i].len());
             if let Some(f) = self.inbox[i].pop() {
                 let word = controlword(&f);
@@ -564,7 +564,7 @@ fn the_trim_resumes_when_the_moving_phase_was_never_seen() {
     b.actions();
     for i in 0..4 {
         // The first TPDO after the SYNC that took it already shows it reached (and acknowledged).
-        b.feedback(i, ENABLED_REACHED | sw::BIT12, 2.5, 2.427);
+        b.feedback(i, ENABLED_REACHED | sw::SET_POINT_ACKNOWLEDGE, 2.5, 2.427);
         b.feedback(i, ENABLED_REACHED, 2.5, 2.427);
     }
     b.actions();
@@ -577,7 +577,7 @@ fn the_trim_resumes_when_the_moving_phase_was_never_seen() {
         b.advance(b.config.network.sync_period * 3);
         for i in 0..4 {
             let at = b.core.status().drives[i].target_mm.unwrap();
-            b.feedback(i, ENABLED_REACHED | sw::BIT12, at, 2.427);
+            b.feedback(i, ENABLED_REACHED | sw::SET_POINT_ACKNOWLEDGE, at, 2.427);
             b.feedback(i, ENABLED_REACHED, at, 2.427);
         }
         b.actions();
