@@ -35,53 +35,56 @@ impl AbortCode {
     pub const CANNOT_STORE_STATE: AbortCode = AbortCode(0x0800_0022);
     pub const NO_DICTIONARY: AbortCode = AbortCode(0x0800_0023);
 
-    /// The CiA 301 name of the code, or `None` for a code the standard does not define.
+    /// The CiA 301 (or maxon) name of the code, or `None` for a code neither defines.
     pub fn name(self) -> Option<&'static str> {
-        Some(match self.0 {
-            0x0503_0000 => "toggle bit not alternated",
-            0x0504_0000 => "SDO protocol timed out",
-            0x0504_0001 => "client/server command specifier not valid or unknown",
-            0x0504_0002 => "invalid block size",
-            0x0504_0003 => "invalid sequence number",
-            0x0504_0004 => "CRC error",
-            0x0504_0005 => "out of memory",
-            0x0601_0000 => "unsupported access to an object",
-            0x0601_0001 => "attempt to read a write-only object",
-            0x0601_0002 => "attempt to write a read-only object",
-            0x0602_0000 => "object does not exist in the object dictionary",
-            0x0604_0041 => "object cannot be mapped to the PDO",
-            0x0604_0042 => "the number and length of the objects to be mapped would exceed the PDO length",
-            0x0604_0043 => "general parameter incompatibility",
-            0x0604_0047 => "general internal incompatibility in the device",
-            0x0606_0000 => "access failed due to a hardware error",
-            0x0607_0010 => "data type does not match, length of service parameter does not match",
-            0x0607_0012 => "data type does not match, length of service parameter too high",
-            0x0607_0013 => "data type does not match, length of service parameter too low",
-            0x0609_0011 => "sub-index does not exist",
-            0x0609_0030 => "invalid value for parameter (download only)",
-            0x0609_0031 => "value of parameter written too high (download only)",
-            0x0609_0032 => "value of parameter written too low (download only)",
-            0x0609_0036 => "maximum value is less than minimum value",
-            0x060A_0023 => "resource not available: SDO connection",
-            0x0800_0000 => "general error",
-            0x0800_0020 => "data cannot be transferred or stored to the application",
-            0x0800_0021 => "data cannot be transferred or stored to the application because of local control",
-            0x0800_0022 => {
-                "data cannot be transferred or stored to the application because of the present device state"
-            }
-            0x0800_0023 => "object dictionary dynamic generation fails or no object dictionary is present",
-            0x0800_0024 => "no data available",
-            // maxon's own codes (EPOS2 firmware specification, "SDO abort codes"; belief,
-            // from maxon's documentation as quoted publicly: check on a real unit).
-            0x0F00_FFC0 => "maxon: the device is in the wrong NMT state",
-            0x0F00_FFBF => "maxon: illegal command",
-            0x0F00_FFBE => "maxon: the password is not correct",
-            0x0F00_FFBC => "maxon: the device is not in service mode",
-            0x0F00_FFB9 => "maxon: error in the node id",
-            _ => return None,
-        })
+        NAMES.iter().find(|(c, _)| *c == self).map(|(_, n)| *n)
     }
 }
+
+/// Every abort code morphd names: the CiA 301 ones, then maxon's own (EPOS2 firmware
+/// specification, "SDO abort codes"; belief, from maxon's documentation as quoted
+/// publicly: check on a real unit). One row per code: `name` looks it up here.
+const NAMES: &[(AbortCode, &str)] = &[
+    (AbortCode::TOGGLE_NOT_ALTERNATED, "toggle bit not alternated"),
+    (AbortCode::TIMEOUT, "SDO protocol timed out"),
+    (AbortCode::BAD_COMMAND, "client/server command specifier not valid or unknown"),
+    (AbortCode::INVALID_BLOCK_SIZE, "invalid block size"),
+    (AbortCode(0x0504_0003), "invalid sequence number"),
+    (AbortCode::CRC_ERROR, "CRC error"),
+    (AbortCode::OUT_OF_MEMORY, "out of memory"),
+    (AbortCode::UNSUPPORTED_ACCESS, "unsupported access to an object"),
+    (AbortCode::READ_OF_WRITE_ONLY, "attempt to read a write-only object"),
+    (AbortCode::WRITE_OF_READ_ONLY, "attempt to write a read-only object"),
+    (AbortCode::NO_OBJECT, "object does not exist in the object dictionary"),
+    (AbortCode::NOT_MAPPABLE, "object cannot be mapped to the PDO"),
+    (AbortCode::PDO_TOO_LONG, "the number and length of the objects to be mapped would exceed the PDO length"),
+    (AbortCode::PARAMETER_INCOMPATIBLE, "general parameter incompatibility"),
+    (AbortCode(0x0604_0047), "general internal incompatibility in the device"),
+    (AbortCode::HARDWARE_ERROR, "access failed due to a hardware error"),
+    (AbortCode::LENGTH_MISMATCH, "data type does not match, length of service parameter does not match"),
+    (AbortCode::LENGTH_TOO_HIGH, "data type does not match, length of service parameter too high"),
+    (AbortCode::LENGTH_TOO_LOW, "data type does not match, length of service parameter too low"),
+    (AbortCode::NO_SUB_INDEX, "sub-index does not exist"),
+    (AbortCode::VALUE_RANGE, "invalid value for parameter (download only)"),
+    (AbortCode::VALUE_TOO_HIGH, "value of parameter written too high (download only)"),
+    (AbortCode::VALUE_TOO_LOW, "value of parameter written too low (download only)"),
+    (AbortCode::MAX_BELOW_MIN, "maximum value is less than minimum value"),
+    (AbortCode(0x060A_0023), "resource not available: SDO connection"),
+    (AbortCode::GENERAL, "general error"),
+    (AbortCode::CANNOT_STORE, "data cannot be transferred or stored to the application"),
+    (AbortCode::CANNOT_STORE_LOCAL, "data cannot be transferred or stored to the application because of local control"),
+    (
+        AbortCode::CANNOT_STORE_STATE,
+        "data cannot be transferred or stored to the application because of the present device state",
+    ),
+    (AbortCode::NO_DICTIONARY, "object dictionary dynamic generation fails or no object dictionary is present"),
+    (AbortCode(0x0800_0024), "no data available"),
+    (AbortCode(0x0F00_FFC0), "maxon: the device is in the wrong NMT state"),
+    (AbortCode(0x0F00_FFBF), "maxon: illegal command"),
+    (AbortCode(0x0F00_FFBE), "maxon: the password is not correct"),
+    (AbortCode(0x0F00_FFBC), "maxon: the device is not in service mode"),
+    (AbortCode(0x0F00_FFB9), "maxon: error in the node id"),
+];
 
 impl fmt::Display for AbortCode {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
