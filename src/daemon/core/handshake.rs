@@ -156,15 +156,19 @@ impl Handshake {
     }
 
     /// The drives late by more than `budget`, each reported once per phase.
-    pub fn overdue(&mut self, now: Instant, budget: Duration) -> Vec<(usize, Late)> {
+    /// `heard(i)`: drive `i`'s feedback is fresh. A silent drive's acknowledge is not
+    /// judged (its silence is the feedback watch's to judge, in its own budget): it is
+    /// judged at the first check after its feedback is back.
+    pub fn overdue(&mut self, now: Instant, budget: Duration, heard: impl Fn(usize) -> bool) -> Vec<(usize, Late)> {
         let mut out = Vec::new();
         for (i, p) in self.phases.iter_mut().enumerate() {
+            let due = |since: &Instant| now.saturating_duration_since(*since) >= budget && heard(i);
             match p {
-                Phase::Raised { since, reported } if !*reported && now.saturating_duration_since(*since) >= budget => {
+                Phase::Raised { since, reported } if !*reported && due(since) => {
                     *reported = true;
                     out.push((i, Late::NoAcknowledge));
                 }
-                Phase::Lowered { since, reported } if !*reported && now.saturating_duration_since(*since) >= budget => {
+                Phase::Lowered { since, reported } if !*reported && due(since) => {
                     *reported = true;
                     out.push((i, Late::KeepsAcknowledge));
                 }
@@ -234,10 +238,13 @@ mod tests {
         h.observe(1, true, ms(10));
         h.observe(2, true, ms(10));
         h.observe(2, false, ms(30));
-        assert!(h.overdue(ms(99), budget).is_empty());
-        assert_eq!(h.overdue(ms(100), budget), vec![(0, Late::NoAcknowledge)]);
-        assert_eq!(h.overdue(ms(110), budget), vec![(1, Late::KeepsAcknowledge)]);
-        assert!(h.overdue(ms(500), budget).is_empty(), "once");
+        let all = |_| true;
+        assert!(h.overdue(ms(99), budget, all).is_empty());
+        assert_eq!(h.overdue(ms(100), budget, all), vec![(0, Late::NoAcknowledge)]);
+        // A silent drive is not judged; once heard again, it is.
+        assert!(h.overdue(ms(110), budget, |i| i != 1).is_empty(), "drive 1 silent");
+        assert_eq!(h.overdue(ms(120), budget, all), vec![(1, Late::KeepsAcknowledge)]);
+        assert!(h.overdue(ms(500), budget, all).is_empty(), "once");
     }
 
     #[test]
@@ -251,7 +258,7 @@ mod tests {
         h.observe(0, true, t0);
         h.observe(0, false, t0);
         assert!(h.ready());
-        assert!(h.overdue(t0 + Duration::from_secs(9), Duration::from_millis(1)).is_empty());
+        assert!(h.overdue(t0 + Duration::from_secs(9), Duration::from_millis(1), |_| true).is_empty());
     }
 
     #[test]

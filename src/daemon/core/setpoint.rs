@@ -101,7 +101,12 @@ impl Core {
     /// A drive late in the handshake, by `control.setpoint_ack_timeout_ms`, is a fault.
     pub(super) fn handshake_overdue(&mut self, now: Instant) {
         let budget = self.config.control.setpoint_ack_timeout;
-        for (i, late) in self.handshake.overdue(now, budget) {
+        // Fresh: heard within two SYNC periods (a host stall that silenced every drive
+        // for longer than this budget used to fault them all on their acknowledge).
+        let fresh = 2 * self.config.network.sync_period;
+        let watch = &self.watch;
+        let heard = |i: usize| now.saturating_duration_since(watch.last_seen(i)) <= fresh;
+        for (i, late) in self.handshake.overdue(now, budget, heard) {
             let node = self.drives[i].node;
             let ms = budget.as_millis();
             let text = match late {
