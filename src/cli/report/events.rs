@@ -99,11 +99,6 @@ fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
 
-/// The events a crew looks for first: faults, E-stops, stops, refusals, job failures.
-pub fn notable(e: &Event) -> bool {
-    e.severity >= Severity::Warn || matches!(e.kind, Kind::Estop | Kind::Fault | Kind::Refusal | Kind::Mode)
-}
-
 /// The table of every event, notable ones marked.
 pub fn table(log: &EventLog) -> String {
     let mut html = String::from("<h2>Events</h2>");
