@@ -32,8 +32,8 @@ impl Core {
     pub(super) fn check_foreign(&mut self, i: usize) {
         let d = &self.drives[i];
         let Some(state) = d.state else { return };
-        let powered = !super::stop_confirmed_by(state);
-        if self.held_stopped(i) && self.stopping[i].is_none() && powered && self.bus.up {
+        let powered = !super::stop::stop_confirmed_by(state);
+        if self.held_stopped(i) && d.stopping.is_none() && powered && self.bus.up {
             return self.foreign(
                 i,
                 format!("{state} during a stop without morphd's command (another master, a spoofed frame, or a reboot into a state)"),
@@ -45,7 +45,7 @@ impl Core {
         let cpm = self.config.mechanism.counts_per_mm();
         let window_mm = f64::from(self.config.profile.position_window_counts.max(1)) / cpm;
         if let (Some(p), true) = (d.position_mm, d.target_reached && self.handshake.acked(i) && powered) {
-            let target = self.sent[i];
+            let target = d.sent_mm;
             if (p - target).abs() > 2.0 * window_mm + 1.0 / cpm {
                 return self.foreign(
                     i,
@@ -79,7 +79,7 @@ impl Core {
         } else {
             self.note(Event::warn(Kind::Fault, format!("node {node}: {text}")).node(node));
         }
-        if self.stopping[i].is_none() {
+        if self.drives[i].stopping.is_none() {
             self.quick_stop(&[node], &text);
         }
     }

@@ -46,20 +46,11 @@ impl Core {
                 self.bus.down_reason = Some(reason.clone());
                 self.bus.outages += 1;
                 let text = format!("bus {} down: {reason}", self.bus.name);
-                for i in 0..self.drives.len() {
-                    let d = &mut self.drives[i];
-                    // Nothing heard from now on: what was heard before must not look live.
-                    d.nmt = None;
-                    d.state = None;
-                    d.statusword = None;
-                    d.position_mm = None;
-                    d.lvdt_mm = None;
-                    d.target_reached = false;
+                for d in &mut self.drives {
+                    d.forget_heard();
                     if d.fault.is_none() {
                         d.fault = Some(text.clone());
                     }
-                    self.armed_nmt[i] = false;
-                    self.armed_402[i] = false;
                 }
                 let all = self.all_nodes();
                 self.needs_commission.extend(all.iter().copied());

@@ -64,10 +64,10 @@ impl Core {
             let Some(i) = self.index_of(node) else { continue };
             let mm = f64::from(counts) / cpm;
             self.unreferenced.remove(&node);
-            self.verify_reference[i] = Some(mm);
+            self.drives[i].verify_reference = Some(mm);
             // Hold where it stands: the next setpoint starts from here, and the status
             // shows that (no operator setpoint, the target is the present position).
-            self.sent[i] = mm;
+            self.drives[i].sent_mm = mm;
             self.drives[i].setpoint_mm = None;
             self.drives[i].target_mm = Some(mm);
             let text = format!("node {node}: re-referenced from its LVDT: position := {mm:.4} mm");
@@ -77,10 +77,10 @@ impl Core {
 
     /// At drive `i`'s feedback: a fresh reference must agree with the LVDT.
     pub(super) fn verify_reference(&mut self, i: usize) {
-        let Some(_) = self.verify_reference[i] else { return };
-        let d = &self.drives[i];
+        let Some(_) = self.drives[i].verify_reference else { return };
+        let d = &mut self.drives[i];
         let (Some(pos), Some(lvdt)) = (d.position_mm, d.lvdt_mm) else { return };
-        self.verify_reference[i] = None;
+        d.verify_reference = None;
         let tol = self.config.supervision.reference_tolerance_mm;
         let node = d.node;
         let off = pos - lvdt;

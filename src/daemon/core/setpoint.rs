@@ -5,6 +5,7 @@
 use std::time::Instant;
 
 use super::handshake::{Late, Step};
+use super::slot::DriveSlot;
 use super::{Action, Core};
 use crate::canopen::NodeId;
 use crate::cia402::{controlword as cw, statusword as sw};
@@ -26,11 +27,7 @@ impl Core {
             });
         }
         self.desired = Some(dy.clone());
-        self.trim = vec![0.0; dy.len()];
-        for d in self.drives.iter_mut() {
-            d.trim_mm = 0.0;
-            d.trim_at_limit = false;
-        }
+        self.drives.iter_mut().for_each(DriveSlot::clear_trim);
         self.send_targets(dy, now);
         Ok(())
     }
@@ -41,7 +38,7 @@ impl Core {
         if self.host() {
             // The host's loop takes the new targets at the next feedback of each drive.
             self.watch.restart(now);
-            self.sent = targets.clone();
+            self.set_sent(&targets);
         } else if self.handshake.ready() && self.pending.is_none() {
             self.new_set_point(targets.clone(), now);
         } else if let Some(old) = self.pending.replace(targets.clone()) {
@@ -70,7 +67,7 @@ impl Core {
             self.rpdo_frames(cw::ENABLE_OPERATION_CMD | cw::NEW_SET_POINT | cw::CHANGE_IMMEDIATELY, &targets, None);
         self.actions.push_back(Action::Send(frames));
         self.handshake.raise(now);
-        self.sent = targets;
+        self.set_sent(&targets);
     }
 
     /// Drive `i`'s statusword in a TPDO: the handshake's next step, then a set-point
@@ -82,7 +79,8 @@ impl Core {
         let step = self.handshake.observe(i, statusword & sw::SET_POINT_ACKNOWLEDGE != 0, now);
         if step != Step::Nothing {
             let node = self.drives[i].node;
-            let frames = self.rpdo_frames(cw::ENABLE_OPERATION_CMD | cw::CHANGE_IMMEDIATELY, &self.sent, Some(&[node]));
+            let frames =
+                self.rpdo_frames(cw::ENABLE_OPERATION_CMD | cw::CHANGE_IMMEDIATELY, &self.sent(), Some(&[node]));
             self.actions.push_back(Action::Send(frames));
         }
         if step == Step::Foreign && self.supervising() && self.job.is_none() {

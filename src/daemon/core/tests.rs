@@ -4,9 +4,14 @@ use std::time::{Duration, Instant};
 
 use super::*;
 use crate::canopen::emcy::Emcy;
+use crate::canopen::heartbeat::HeartbeatEvent;
+use crate::canopen::master::MasterEvent;
+use crate::canopen::nmt::NmtState;
 use crate::canopen::pdo::PdoConfig;
+use crate::cia402::{State, controlword as cw, statusword as sw};
 use crate::config::FaultReaction;
 use crate::daemon::plan;
+use crate::daemon::request::{Refusal, Request};
 use crate::daemon::setpoints;
 
 fn n(x: u8) -> NodeId {

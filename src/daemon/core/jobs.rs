@@ -1,0 +1,163 @@
+//! Jobs: the long procedures the shell runs (homing, reset, re-commissioning,
+//! re-referencing), started here and ended by `handle_job_done`.
+
+use std::time::Instant;
+
+use super::{Action, Core, emcy};
+use crate::canopen::NodeId;
+use crate::daemon::events::{Event, Kind};
+use crate::daemon::request::Refusal;
+use crate::daemon::status::Mode;
+
+/// A long procedure the shell runs on the drives (SDO sequences); its end comes back
+/// through `handle_job_done`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Job {
+    /// Homing (method 35) on these drives.
+    Homing(Vec<NodeId>),
+    /// Commission `recommission` again (they rebooted), then bring up `enable`.
+    Reset { recommission: Vec<NodeId>, enable: Vec<NodeId> },
+    /// Commission these again and leave them disabled (after a bus outage): the
+    /// operator's reset enables them.
+    Recommission(Vec<NodeId>),
+    /// Make each drive's position these counts (its LVDT's reading): home position
+    /// 0x2081, then homing method 35; no motion.
+    Rereference(Vec<(NodeId, i32)>),
+}
+
+impl Job {
+    pub(super) fn name(&self) -> &'static str {
+        self.names().1
+    }
+
+    /// Its name in the status (`Status::job`).
+    pub(super) fn code(&self) -> &'static str {
+        self.names().0
+    }
+
+    /// (its code in the status, its name in a sentence), in one table.
+    fn names(&self) -> (&'static str, &'static str) {
+        match self {
+            Job::Homing(_) => ("homing", "homing"),
+            Job::Reset { .. } => ("reset", "a reset"),
+            Job::Recommission(_) => ("recommissioning", "re-commissioning"),
+            Job::Rereference(_) => ("rereferencing", "re-referencing"),
+        }
+    }
+}
+
+/// How a job ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum JobFailure {
+    /// Re-commissioning failed: the drives stay marked for it.
+    Commissioning(String),
+    /// A procedure (enable, homing) or the bus failed.
+    Procedure(String),
+}
+
+impl Core {
+    pub(super) fn start(&mut self, job: Job) {
+        // The job changes the drives' states itself: watched again once they are back.
+        for d in &mut self.drives {
+            d.armed_nmt = false;
+            d.armed_402 = false;
+        }
+        self.job = Some(job.clone());
+        self.actions.push_back(Action::Start(job));
+    }
+
+    /// The running job ended (a cancelled job never reports). Returns the reply to the
+    /// request that started it.
+    pub fn handle_job_done(&mut self, result: Result<(), JobFailure>, now: Instant) -> Result<(), Refusal> {
+        let Some(job) = self.job.take() else {
+            return Err(Refusal::Cancelled { what: "the procedure" });
+        };
+        self.watch.restart(now);
+        match (job, result) {
+            (Job::Homing(_), result) => {
+                self.mode = Mode::Manual;
+                if let Err(JobFailure::Procedure(e) | JobFailure::Commissioning(e)) = result {
+                    return Err(Refusal::Failed(e));
+                }
+                self.desired = None;
+                self.unreferenced.clear();
+                // The homing's own controlwords (bit 4 is its start) went by SDO.
+                self.handshake.reset();
+                // What is shown must be what stands: no operator setpoint, each drive
+                // holding its (new) zero.
+                for d in self.drives.iter_mut() {
+                    d.sent_mm = 0.0;
+                    d.setpoint_mm = None;
+                    d.target_mm = Some(0.0);
+                    d.clear_trim();
+                }
+                self.note(
+                    Event::info(Kind::Job, "homing done: every actuator's present position is its zero (method 35)")
+                        .mode(Mode::Manual),
+                );
+                Ok(())
+            }
+            (Job::Reset { recommission, .. }, Err(JobFailure::Commissioning(report))) => {
+                self.needs_commission.extend(recommission);
+                self.reset_failed();
+                Err(Refusal::Failed(format!("re-commissioning failed:\n{report}")))
+            }
+            (Job::Reset { recommission, .. }, Err(JobFailure::Procedure(e))) => {
+                // Which of its drives were commissioned before it failed is not known here:
+                // the next reset commissions them all again (the writes are idempotent).
+                self.needs_commission.extend(recommission);
+                self.reset_failed();
+                Err(Refusal::Failed(e))
+            }
+            (Job::Recommission(nodes), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
+                self.needs_commission.extend(nodes.iter().copied());
+                let text = format!("re-commissioning after the bus outage failed; a reset tries again:\n{e}");
+                self.note(Event::error(Kind::Job, text).nodes(&nodes));
+                Err(Refusal::Failed(e))
+            }
+            (Job::Rereference(_), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
+                Err(Refusal::Failed(format!("re-referencing failed: {e}")))
+            }
+            (Job::Rereference(done), Ok(())) => {
+                self.handshake.reset();
+                self.rereferenced(&done);
+                Ok(())
+            }
+            (Job::Recommission(nodes), Ok(())) => {
+                let list: Vec<String> = nodes.iter().map(ToString::to_string).collect();
+                let text = format!(
+                    "re-commissioned node(s) {} after the bus outage; they stay disabled until POST /api/reset",
+                    list.join(",")
+                );
+                self.note(Event::info(Kind::Job, text).nodes(&nodes));
+                Ok(())
+            }
+            (Job::Reset { recommission, .. }, Ok(())) => {
+                if !recommission.is_empty() {
+                    let list: Vec<String> = recommission.iter().map(ToString::to_string).collect();
+                    let text = format!("re-commissioned node(s) {} after their reboot", list.join(","));
+                    self.note(Event::info(Kind::Job, text).nodes(&recommission));
+                }
+                self.desired = None;
+                self.rejoin_set_points();
+                // The reset enabled every drive: no stop is pending any more.
+                self.mode = Mode::Manual;
+                self.flight_case = None;
+                for d in self.drives.iter_mut() {
+                    d.stop_confirmed();
+                    d.fault = None;
+                    d.clear_trim();
+                    d.setpoint_mm = None;
+                    d.target_mm = None;
+                }
+                self.watch.restart(now);
+                self.estop_cause = None;
+                // Told what is left of an EMCY storm; a new one after the reset is a fault again.
+                self.tell_emcy_repeats(now + emcy::REPEAT_EVERY);
+                self.emcy_seen.clear();
+                self.note(Event::info(Kind::Job, "reset: drives enabled again, mode manual").mode(Mode::Manual));
+                Ok(())
+            }
+        }
+    }
+}
