@@ -10,6 +10,7 @@ use morphd::canopen::NodeId;
 use morphd::canopen::sdo::SdoConfig;
 use morphd::cia402::State;
 use morphd::config::Config;
+use morphd::daemon::failure::{JobFailure, ProcedureError};
 use morphd::daemon::status::{Mode, Status};
 use morphd::daemon::supervisor::{self, Refusal, Request, StartOptions, SupervisorHandle};
 use morphd::sim::faults::Fault;
@@ -544,7 +545,12 @@ async fn a_failed_homing_puts_the_mode_of_operation_back() {
         },
     );
     let e = r.sup.request(Request::Mode(Mode::Homing)).await.unwrap_err();
-    assert!(matches!(&e, Refusal::Failed(m) if m.contains("node 2")), "{e}");
+    // Typed to the edge: the homing's failure on node 2 with the abort it got.
+    let Refusal::Failed { job: "homing", failure: JobFailure::Procedure(errors) } = &e else {
+        panic!("not a failed homing: {e}")
+    };
+    assert!(matches!(errors.0.as_slice(), [ProcedureError::Homing { node, sdo: Some(_), .. }] if *node == n(2)), "{e}");
+    assert!(e.to_string().starts_with("homing failed: node 2: "), "{e}");
     assert_eq!(r.sup.status().mode, Mode::Manual);
     for k in 1..=4 {
         let mode =

@@ -56,7 +56,7 @@ impl From<Refusal> for ApiError {
             | Refusal::NothingToReference
             | Refusal::CannotReference { .. } => StatusCode::CONFLICT,
             Refusal::UnknownFlightCase { .. } => StatusCode::NOT_FOUND,
-            Refusal::Failed(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            Refusal::Failed { .. } => StatusCode::INTERNAL_SERVER_ERROR,
             Refusal::Stopped => StatusCode::INTERNAL_SERVER_ERROR,
             Refusal::BusDown { .. } | Refusal::EstopNotSent { .. } => StatusCode::SERVICE_UNAVAILABLE,
             Refusal::TooFast { .. } => StatusCode::TOO_MANY_REQUESTS,

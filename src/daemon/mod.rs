@@ -2,8 +2,10 @@
 //! flight cases and recording.
 
 pub mod commission;
+pub mod commission_report;
 pub mod core;
 pub mod events;
+pub mod failure;
 pub mod feedback;
 pub mod flight_cases;
 pub mod history;

@@ -9,30 +9,14 @@ use tokio::time::Instant;
 use crate::bus::{BusHandle, RequestError};
 use crate::canopen::{NodeId, ObjectIndex};
 use crate::cia402::enable::POLL;
-use crate::cia402::{EnableError, EnableStep, Enabler, Homing, HomingError, HomingStep};
+use crate::cia402::{EnableStep, Enabler, Homing, HomingStep};
 use crate::od::{DataType, Value};
 
 use crate::od::objects::{
     CONTROLWORD, HOME_POSITION, HOMING_METHOD, MODES_OF_OPERATION as MODE, POSITION_ACTUAL, STATUSWORD,
 };
 
-/// Why a procedure on one drive did not finish.
-#[derive(Debug, Clone, thiserror::Error)]
-pub enum ProcedureError {
-    #[error("node {node}: {error}")]
-    Enable { node: NodeId, error: EnableError },
-    #[error("node {node}: {error}")]
-    Homing { node: NodeId, error: HomingError, sdo: Option<RequestError> },
-    #[error("node {node}: {error}")]
-    Sdo { node: NodeId, error: RequestError },
-    #[error("node {node}: after re-referencing its position reads {actual} counts, not the {wanted} given")]
-    Reference { node: NodeId, wanted: i32, actual: i64 },
-}
-
-/// Every drive's error of a procedure run on all of them.
-#[derive(Debug, Clone, thiserror::Error)]
-#[error("{}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))]
-pub struct ProcedureErrors(pub Vec<ProcedureError>);
+pub use super::failure::{ProcedureError, ProcedureErrors};
 
 /// Runs `f` on every node concurrently; all errors, together, in the order of `nodes`.
 /// The per-drive tasks live in a `JoinSet`: dropping this future (an E-stop aborting the

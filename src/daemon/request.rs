@@ -1,6 +1,7 @@
 //! What the operator asks of the supervisor, and every reason it can say no. The HTTP
 //! mapping of a refusal lives in `api`; here a refusal is a cause with its data.
 
+use super::failure::JobFailure;
 use super::setpoints::SetpointError;
 use super::status::Mode;
 
@@ -48,9 +49,9 @@ pub enum Refusal {
     Busy { running: &'static str },
     #[error("{what} was stopped by an E-stop before it ended")]
     Cancelled { what: &'static str },
-    /// A procedure on the drives or the bus failed; the text says which drive and why.
-    #[error("{0}")]
-    Failed(String),
+    /// The job a request started failed: which job, and how.
+    #[error("{job} failed: {failure}")]
+    Failed { job: &'static str, failure: JobFailure },
     #[error("the supervisor has stopped")]
     Stopped,
     #[error(

@@ -12,14 +12,14 @@ use tokio::sync::{broadcast, mpsc, oneshot};
 use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
-use super::commission::{Options, commission};
+use super::commission::{Options, Report, commission};
 use super::core::{Action, Admitted, Core, Job, JobFailure};
 use super::events::{Event, Kind};
 use super::feedback::FeedbackDecoder;
 use super::flight_cases::FlightCaseTable;
 use super::history::{self, History, Sample};
 use super::plan;
-use super::procedures::{self, ProcedureError};
+use super::procedures::{self, ProcedureError, ProcedureErrors};
 use super::recorder::{Counts, Recorder};
 pub use super::request::{Refusal, Request};
 use super::status::{Mode, Status};
@@ -28,6 +28,7 @@ use crate::canopen::NodeId;
 use crate::canopen::heartbeat::HeartbeatRule;
 use crate::canopen::master::MasterEvent;
 use crate::canopen::nmt::NmtCommand;
+use crate::canopen::pdo::PdoError;
 use crate::config::Config;
 use crate::od::ObjectDictionary;
 
@@ -114,15 +115,18 @@ pub enum StartError {
     #[error("{0}")]
     Plan(#[from] plan::PlanError),
     #[error("commissioning failed; nothing was started:\n{0}")]
-    Commission(String),
+    Commission(Box<Report>),
     #[error("the gain check refuses the gains; nothing was written or started:\n{0}")]
-    GainsRefused(String),
+    GainsRefused(Box<Report>),
     #[error("stopped by a signal during commissioning; nothing was started:\n{0}")]
-    Interrupted(String),
+    Interrupted(Box<Report>),
     #[error("{0}")]
     Table(#[from] super::flight_cases::TableError),
     #[error("enabling the drives: {0}")]
-    Enable(String),
+    Enable(ProcedureErrors),
+    /// The setpoint or feedback PDO the configuration asks for does not fit the dictionary.
+    #[error("the drives' PDOs: {0}")]
+    Pdo(PdoError),
     #[error("recording to {dir}: {error}")]
     Record { dir: String, error: std::io::Error },
     #[error("the bus driver has stopped")]
@@ -135,14 +139,14 @@ fn now() -> std::time::Instant {
 
 /// NMT start, the mode of operation put back, and CiA 402 enable for these nodes,
 /// concurrently.
-async fn bring_up(h: &BusHandle, config: &Config, nodes: &[NodeId]) -> Result<(), String> {
+async fn bring_up(h: &BusHandle, config: &Config, nodes: &[NodeId]) -> Result<(), ProcedureErrors> {
     start_nodes(h, config, nodes, true).await
 }
 
 /// NMT start and the mode of operation put back; CiA 402 enable too if `enable`. Without
 /// it (`--wait-for-reset`) the drives send their feedback (PDOs run in NMT operational)
 /// and stay disabled: the crew sees the skin before the reset enables anything.
-async fn start_nodes(h: &BusHandle, config: &Config, nodes: &[NodeId], enable: bool) -> Result<(), String> {
+async fn start_nodes(h: &BusHandle, config: &Config, nodes: &[NodeId], enable: bool) -> Result<(), ProcedureErrors> {
     let timeout = config.supervision.enable_timeout;
     let mode = plan::mode_of(config.control.strategy);
     let h = h.clone();
@@ -155,7 +159,6 @@ async fn start_nodes(h: &BusHandle, config: &Config, nodes: &[NodeId], enable: b
         }
     })
     .await
-    .map_err(|e| e.to_string())
 }
 
 /// Runs a job on the drives; what the core gets back.
@@ -170,7 +173,7 @@ async fn run_job(h: BusHandle, config: Arc<Config>, od: Arc<ObjectDictionary>, j
                 async move { procedures::home_drive(&h, n, timeout, mode).await }
             })
             .await
-            .map_err(|e| JobFailure::Procedure(e.to_string()))
+            .map_err(JobFailure::Procedure)
         }
         Job::Rereference(list) => {
             let timeout = config.supervision.enable_timeout;
@@ -183,24 +186,21 @@ async fn run_job(h: BusHandle, config: Arc<Config>, od: Arc<ObjectDictionary>, j
                 async move { procedures::rereference_drive(&h, n, c, timeout, mode).await }
             })
             .await
-            .map_err(|e| JobFailure::Procedure(e.to_string()))
+            .map_err(JobFailure::Procedure)
         }
         Job::Recommission(nodes) => {
             if nodes.is_empty() {
                 return Ok(());
             }
-            let report = commission(&h, &config, &od, &Options::default(), &nodes)
-                .await
-                .map_err(|e| JobFailure::Commissioning(e.to_string()))?;
-            if report.all_ok() { Ok(()) } else { Err(JobFailure::Commissioning(report.to_string())) }
+            let report = commission(&h, &config, &od, &Options::default(), &nodes).await.map_err(JobFailure::Plan)?;
+            if report.all_ok() { Ok(()) } else { Err(JobFailure::Commissioning(Box::new(report))) }
         }
         Job::Reset { recommission, enable } => {
             if !recommission.is_empty() {
-                let report = commission(&h, &config, &od, &Options::default(), &recommission)
-                    .await
-                    .map_err(|e| JobFailure::Commissioning(e.to_string()))?;
+                let report =
+                    commission(&h, &config, &od, &Options::default(), &recommission).await.map_err(JobFailure::Plan)?;
                 if !report.all_ok() {
-                    return Err(JobFailure::Commissioning(report.to_string()));
+                    return Err(JobFailure::Commissioning(Box::new(report)));
                 }
             }
             bring_up(&h, &config, &enable).await.map_err(JobFailure::Procedure)
@@ -247,13 +247,13 @@ pub async fn start(
         let options = Options { stop: opts.stop.clone(), ..Options::default() };
         let report = commission(&h, &config, &od, &options, &[]).await?;
         if report.interrupted() {
-            return Err(StartError::Interrupted(report.to_string()));
+            return Err(StartError::Interrupted(Box::new(report)));
         }
         if report.gains_refused() {
-            return Err(StartError::GainsRefused(report.to_string()));
+            return Err(StartError::GainsRefused(Box::new(report)));
         }
         if !report.all_ok() {
-            return Err(StartError::Commission(report.to_string()));
+            return Err(StartError::Commission(Box::new(report)));
         }
     }
     let events = h.subscribe().map_err(|_| StartError::Bus)?;
@@ -267,9 +267,8 @@ pub async fn start(
         .iter()
         .map(|d| plan::setpoint_pdo(&od, d.node_id, config.control.strategy))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| StartError::Enable(e.to_string()))?;
-    let decoder =
-        FeedbackDecoder::new(&config, plan::feedback_map(&od).map_err(|e| StartError::Enable(e.to_string()))?);
+        .map_err(StartError::Pdo)?;
+    let decoder = FeedbackDecoder::new(&config, plan::feedback_map(&od).map_err(StartError::Pdo)?);
     let mut core = Core::new(Arc::clone(&config), decoder, rpdos, Arc::clone(&table), now());
     core.set_bus_name(h.name());
     core.set_recording(recorder.as_ref().map(|r| r.counts));
@@ -338,7 +337,7 @@ struct Shell {
     pending: Option<Reply>,
     job_tx: mpsc::UnboundedSender<Result<(), JobFailure>>,
     /// SDO quick stops report here: the node and its statusword afterwards.
-    stop_tx: mpsc::UnboundedSender<(NodeId, Result<u16, String>)>,
+    stop_tx: mpsc::UnboundedSender<(NodeId, Result<u16, ProcedureError>)>,
     published: broadcast::Sender<Arc<Status>>,
     history: Arc<Mutex<History>>,
     recording_failure_noted: bool,
@@ -348,11 +347,12 @@ struct Shell {
 
 /// The quick stop controlword by SDO, then the statusword: for a drive that may ignore
 /// its RPDOs.
-async fn quick_stop_by_sdo(h: BusHandle, node: NodeId) -> Result<u16, String> {
+async fn quick_stop_by_sdo(h: BusHandle, node: NodeId) -> Result<u16, ProcedureError> {
     use crate::od::{DataType, Value, objects};
     let word = Value::Unsigned(crate::cia402::controlword::QUICK_STOP_CMD.into());
-    h.write(node, objects::CONTROLWORD, &word, DataType::Unsigned16).await.map_err(|e| e.to_string())?;
-    let sw = h.read(node, objects::STATUSWORD, DataType::Unsigned16).await.map_err(|e| e.to_string())?;
+    let sdo = |error| ProcedureError::Sdo { node, error };
+    h.write(node, objects::CONTROLWORD, &word, DataType::Unsigned16).await.map_err(sdo)?;
+    let sw = h.read(node, objects::STATUSWORD, DataType::Unsigned16).await.map_err(sdo)?;
     Ok(sw.as_i128().unwrap_or(0) as u16)
 }
 
@@ -500,7 +500,7 @@ impl Shell {
         mut shutdown: mpsc::UnboundedReceiver<oneshot::Sender<ShutdownReport>>,
         mut tap: Option<mpsc::UnboundedReceiver<Tapped>>,
         mut jobs: mpsc::UnboundedReceiver<Result<(), JobFailure>>,
-        mut stops: mpsc::UnboundedReceiver<(NodeId, Result<u16, String>)>,
+        mut stops: mpsc::UnboundedReceiver<(NodeId, Result<u16, ProcedureError>)>,
     ) {
         let mut requests_open = true;
         let mut publish = tokio::time::interval(history::PERIOD);

@@ -7,12 +7,14 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
+use morphd::bus::RequestError;
 use morphd::canopen::master::Master;
 use morphd::canopen::nmt::NmtCommand;
 use morphd::canopen::sdo::{RequestId, SdoError, SdoReply, SdoRequest};
 use morphd::canopen::{NodeId, ObjectIndex};
 use morphd::cia402::enable::POLL;
 use morphd::cia402::{EnableStep, Enabler, Homing, HomingStep};
+use morphd::daemon::failure::ProcedureError;
 use morphd::od::objects::{CONTROLWORD, HOMING_METHOD, MODES_OF_OPERATION, STATUSWORD};
 
 #[derive(Debug, Clone)]
@@ -47,17 +49,21 @@ pub struct Task {
 }
 
 /// How a task ended.
-pub type Outcome = Result<Option<u16>, String>;
+pub type Outcome = Result<Option<u16>, ProcedureError>;
 
 impl Task {
     pub fn new(node: NodeId, ops: Vec<Op>) -> Task {
         Task { node, ops: ops.into(), cur: None, sdo: None, until: None, word: None, ended: None }
     }
 
+    fn sdo_error(&self, e: SdoError) -> ProcedureError {
+        ProcedureError::Sdo { node: self.node, error: RequestError::Sdo(e) }
+    }
+
     /// The link went down: a transfer in progress has failed.
     pub fn fail_pending(&mut self, e: SdoError) {
         if self.sdo.take().is_some() && self.ended.is_none() {
-            self.ended = Some(Err(e.to_string()));
+            self.ended = Some(Err(self.sdo_error(e)));
         }
     }
 
@@ -112,7 +118,9 @@ impl Task {
                 }
                 Some(Cur::Home { m: machine, polled, .. }) => match machine.step() {
                     HomingStep::Done => {}
-                    HomingStep::Failed(e) => return Some(Err(format!("node {}: {e}", self.node))),
+                    HomingStep::Failed(error) => {
+                        return Some(Err(ProcedureError::Homing { node: self.node, error, sdo: None }));
+                    }
                     HomingStep::SetMode(v) => {
                         self.cur = Some(Cur::Home { m: machine, polled, reading: false });
                         self.request(m, SdoRequest::Download(MODES_OF_OPERATION, vec![v as u8]), now);
@@ -153,19 +161,19 @@ impl Task {
         match self.cur.take() {
             Some(Cur::Simple) => {
                 if let Err(e) = result {
-                    return Some(Err(e.to_string()));
+                    return Some(Err(self.sdo_error(e)));
                 }
             }
             Some(Cur::Read) => match result {
                 Ok(r) => self.word = Some(word(&r)),
-                Err(e) => return Some(Err(e.to_string())),
+                Err(e) => return Some(Err(self.sdo_error(e))),
             },
             Some(Cur::Enable { m: mut machine, writes, reading }) => match result {
-                Err(e) => return Some(Err(e.to_string())),
+                Err(e) => return Some(Err(self.sdo_error(e))),
                 Ok(_) if !reading => self.cur = Some(Cur::Enable { m: machine, writes, reading }),
                 Ok(r) => match machine.next(word(&r), now) {
                     EnableStep::Done => {}
-                    EnableStep::Failed(e) => return Some(Err(format!("node {}: {e}", self.node))),
+                    EnableStep::Failed(error) => return Some(Err(ProcedureError::Enable { node: self.node, error })),
                     EnableStep::Wait => {
                         self.until = Some(now + POLL);
                         self.cur = Some(Cur::Enable { m: machine, writes, reading: false });

@@ -15,6 +15,7 @@ use morphd::canopen::sdo::{SdoConfig, SdoError, SdoReply};
 use morphd::canopen::{Frame, NodeId};
 use morphd::config::Config;
 use morphd::daemon::core::{Action, Admitted, Core, Job, JobFailure};
+use morphd::daemon::failure::{ProcedureError, ProcedureErrors};
 use morphd::daemon::feedback::FeedbackDecoder;
 use morphd::daemon::flight_cases::FlightCaseTable;
 use morphd::daemon::plan;
@@ -83,7 +84,7 @@ pub struct World {
     pub rx_drop: f64,
     pub rng: Rng,
     job: Vec<Task>,
-    job_errors: Vec<String>,
+    job_errors: Vec<ProcedureError>,
     job_running: bool,
     stops: Vec<Task>,
     pending: VecDeque<Request>,
@@ -446,7 +447,8 @@ impl World {
         while i < self.stops.len() {
             if let Some(outcome) = self.stops[i].ended.take() {
                 let node = self.stops.remove(i).node;
-                self.core.handle_sdo_stop(node, outcome.and_then(|w| w.ok_or_else(|| "no statusword".into())));
+                let word = outcome.map(|w| w.expect("a stop task ends with its statusword read"));
+                self.core.handle_sdo_stop(node, word);
             } else {
                 i += 1;
             }
@@ -464,7 +466,7 @@ impl World {
             let result = if self.job_errors.is_empty() {
                 Ok(())
             } else {
-                Err(JobFailure::Procedure(std::mem::take(&mut self.job_errors).join("; ")))
+                Err(JobFailure::Procedure(ProcedureErrors(std::mem::take(&mut self.job_errors))))
             };
             let _ = self.core.handle_job_done(result, now);
         }

@@ -6,6 +6,7 @@ use std::time::Instant;
 use super::{Action, Core, emcy};
 use crate::canopen::NodeId;
 use crate::daemon::events::{Event, Kind};
+use crate::daemon::failure::JobFailure;
 use crate::daemon::request::Refusal;
 use crate::daemon::status::Mode;
 
@@ -46,15 +47,6 @@ impl Job {
     }
 }
 
-/// How a job ended.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum JobFailure {
-    /// Re-commissioning failed: the drives stay marked for it.
-    Commissioning(String),
-    /// A procedure (enable, homing) or the bus failed.
-    Procedure(String),
-}
-
 impl Core {
     pub(super) fn start(&mut self, job: Job) {
         // The job changes the drives' states itself: watched again once they are back.
@@ -73,11 +65,13 @@ impl Core {
             return Err(Refusal::Cancelled { what: "the procedure" });
         };
         self.watch.restart(now);
+        let name = job.name();
+        let failed = |failure| Refusal::Failed { job: name, failure };
         match (job, result) {
             (Job::Homing(_), result) => {
                 self.mode = Mode::Manual;
-                if let Err(JobFailure::Procedure(e) | JobFailure::Commissioning(e)) = result {
-                    return Err(Refusal::Failed(e));
+                if let Err(failure) = result {
+                    return Err(failed(failure));
                 }
                 self.desired = None;
                 self.unreferenced.clear();
@@ -97,27 +91,21 @@ impl Core {
                 );
                 Ok(())
             }
-            (Job::Reset { recommission, .. }, Err(JobFailure::Commissioning(report))) => {
+            (Job::Reset { recommission, .. }, Err(failure)) => {
+                // After a procedure's failure, which of its drives were commissioned is not
+                // known here: the next reset commissions them all again (the writes are
+                // idempotent).
                 self.needs_commission.extend(recommission);
                 self.reset_failed();
-                Err(Refusal::Failed(format!("re-commissioning failed:\n{report}")))
+                Err(failed(failure))
             }
-            (Job::Reset { recommission, .. }, Err(JobFailure::Procedure(e))) => {
-                // Which of its drives were commissioned before it failed is not known here:
-                // the next reset commissions them all again (the writes are idempotent).
-                self.needs_commission.extend(recommission);
-                self.reset_failed();
-                Err(Refusal::Failed(e))
-            }
-            (Job::Recommission(nodes), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
+            (Job::Recommission(nodes), Err(failure)) => {
                 self.needs_commission.extend(nodes.iter().copied());
-                let text = format!("re-commissioning after the bus outage failed; a reset tries again:\n{e}");
+                let text = format!("re-commissioning after the bus outage failed; a reset tries again: {failure}");
                 self.note(Event::error(Kind::Job, text).nodes(&nodes));
-                Err(Refusal::Failed(e))
+                Err(failed(failure))
             }
-            (Job::Rereference(_), Err(JobFailure::Commissioning(e) | JobFailure::Procedure(e))) => {
-                Err(Refusal::Failed(format!("re-referencing failed: {e}")))
-            }
+            (Job::Rereference(_), Err(failure)) => Err(failed(failure)),
             (Job::Rereference(done), Ok(())) => {
                 self.handshake.reset();
                 self.rereferenced(&done);

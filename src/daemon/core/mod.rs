@@ -33,7 +33,8 @@ mod tick;
 pub mod trim;
 pub mod watch;
 
-pub use jobs::{Job, JobFailure};
+pub use super::failure::JobFailure;
+pub use jobs::Job;
 
 use std::collections::{BTreeSet, VecDeque};
 use std::sync::Arc;

@@ -9,6 +9,7 @@ use crate::canopen::nmt::{NmtCommand, NmtState};
 use crate::canopen::sync::sync_frame;
 use crate::cia402::{State, controlword as cw};
 use crate::daemon::events::{Event, Kind, Severity};
+use crate::daemon::failure::ProcedureError;
 use crate::daemon::status::Mode;
 
 /// SDO quick stops a drive not seen stopping gets before morphd says it gave up.
@@ -102,7 +103,7 @@ impl Core {
     }
 
     /// The SDO quick stop of `node`: its statusword read after it, or why it failed.
-    pub fn handle_sdo_stop(&mut self, node: NodeId, result: Result<u16, String>) {
+    pub fn handle_sdo_stop(&mut self, node: NodeId, result: Result<u16, ProcedureError>) {
         let Some(i) = self.index_of(node) else { return };
         match result {
             Ok(word) if stop_confirmed_by(State::from_statusword(word)) => {
@@ -118,8 +119,13 @@ impl Core {
                 self.retry_sdo_stop(i);
             }
             Err(e) => {
+                // The error names the node already when it is not the SDO's own.
+                let why = match &e {
+                    ProcedureError::Sdo { error, .. } => error.to_string(),
+                    other => other.to_string(),
+                };
                 self.note(
-                    Event::warn(Kind::Stop, format!("node {node} did not confirm the quick stop: {e}")).node(node),
+                    Event::warn(Kind::Stop, format!("node {node} did not confirm the quick stop: {why}")).node(node),
                 );
                 self.retry_sdo_stop(i);
             }

@@ -107,6 +107,14 @@ impl Bench {
 }
 
 /// The controlword in an RPDO1 frame (its first two bytes); none in a SYNC.
+/// A homing that failed on one drive, as the shell reports it.
+fn homing_failed(node: u8) -> JobFailure {
+    let error = crate::cia402::HomingError::Error(0x3437);
+    JobFailure::Procedure(crate::daemon::failure::ProcedureErrors(vec![
+        crate::daemon::failure::ProcedureError::Homing { node: n(node), error, sdo: None },
+    ]))
+}
+
 fn controlword(f: &Frame) -> u16 {
     match f.data() {
         [a, b, ..] => u16::from_le_bytes([*a, *b]),
@@ -401,8 +409,14 @@ fn every_mode_transition() {
     assert_eq!(b.core.handle_job_done(Ok(()), b.t), Ok(()));
     assert_eq!(b.core.mode(), Mode::Manual);
     b.request(Request::Mode(Mode::Homing)).unwrap();
-    let e = b.core.handle_job_done(Err(JobFailure::Procedure("node 2: homing error".into())), b.t);
-    assert_eq!(e, Err(Refusal::Failed("node 2: homing error".into())));
+    let failure = homing_failed(2);
+    let e = b.core.handle_job_done(Err(failure.clone()), b.t);
+    assert_eq!(e, Err(Refusal::Failed { job: "homing", failure }));
+    assert_eq!(
+        e.unwrap_err().to_string(),
+        "homing failed: node 2: homing error (statusword 0x3437)",
+        "said once, at the edge"
+    );
     assert_eq!(b.core.mode(), Mode::Manual);
     // E-stop, then reset (a job) back to manual.
     b.request(Request::Mode(Mode::FlightCase)).unwrap();
@@ -487,8 +501,13 @@ fn estop_during_a_reset_keeps_the_rebooted_drive_marked_for_commissioning() {
             .contains(&Action::Start(Job::Reset { recommission: vec![n(3)], enable: vec![n(1), n(2), n(3), n(4)] }))
     );
     // A failed re-commissioning keeps it marked too.
-    let e = b.core.handle_job_done(Err(JobFailure::Commissioning("node 3: ...".into())), b.t).unwrap_err();
-    assert!(e.to_string().starts_with("re-commissioning failed"), "{e}");
+    let report = crate::daemon::commission_report::Report {
+        drives: Vec::new(),
+        gain_check: None,
+        unchecked_gains_written: None,
+    };
+    let e = b.core.handle_job_done(Err(JobFailure::Commissioning(Box::new(report))), b.t).unwrap_err();
+    assert!(e.to_string().starts_with("a reset failed: a drive was not commissioned:\n"), "{e}");
     b.request(Request::Reset).unwrap();
     assert!(
         b.actions()
@@ -875,7 +894,7 @@ fn a_rebooted_drive_is_not_moved_before_it_is_homed() {
     // A failed homing leaves it unreferenced; a homing that succeeds clears it.
     b.request(Request::Mode(Mode::Homing)).unwrap();
     b.actions();
-    assert!(b.core.handle_job_done(Err(JobFailure::Procedure("node 3: homing timed out".into())), b.t).is_err());
+    assert!(b.core.handle_job_done(Err(homing_failed(3)), b.t).is_err());
     assert!(matches!(b.request(Request::Setpoint(vec![0.3; 4])), Err(Refusal::NotReferenced { .. })));
     b.request(Request::Mode(Mode::Homing)).unwrap();
     b.actions();
