@@ -1,6 +1,6 @@
 //! The SocketCAN backend: the only code that touches a CAN socket. It uses the
 //! `socketcan` crate's socket (open, bind, options, frame types) under tokio's `AsyncFd`,
-//! and reads with `recvmsg` itself, because the crate does not hand out the kernel's
+//! and reads with `recvmsg` (nix) itself, because the crate does not hand out the kernel's
 //! drop counter (`SO_RXQ_OVFL`): every received frame comes with the number of frames
 //! the kernel has dropped on this socket so far (its receive queue was full).
 
@@ -105,7 +105,7 @@ impl SocketCanPort {
         if let Some(d) = dropped {
             self.dropped = d;
         }
-        let f = socketcan::CanFrame::from(raw);
+        let (can_id, f) = frame_of(&raw);
         Ok(match (f.id(), &f) {
             (Id::Standard(id), socketcan::CanFrame::Data(_)) => {
                 Received::Frame(Frame::new(CobId::new(id.as_raw()).expect("11-bit"), f.data()).expect("<= 8 bytes"))
@@ -113,7 +113,7 @@ impl SocketCanPort {
             (Id::Standard(id), socketcan::CanFrame::Remote(_)) => {
                 Received::Frame(Frame::remote(CobId::new(id.as_raw()).expect("11-bit"), f.dlc() as u8))
             }
-            (_, socketcan::CanFrame::Error(_)) if raw.can_id & libc::CAN_ERR_BUSOFF != 0 => Received::BusOff,
+            (_, socketcan::CanFrame::Error(_)) if can_id & libc::CAN_ERR_BUSOFF != 0 => Received::BusOff,
             (_, socketcan::CanFrame::Error(_)) | (Id::Extended(_), _) => Received::Foreign(format!("{f:X}")),
         })
     }
@@ -139,47 +139,51 @@ pub fn interface_up(iface: &str) -> Result<bool, BusError> {
     Ok(flags & libc::IFF_UP as u32 != 0 && !matches!(oper.as_str(), "down" | "lowerlayerdown" | "notpresent"))
 }
 
-/// One `recvmsg`: the frame and, when the kernel attached it, its drop counter.
-/// (Unsafe allowed: the frame is read straight into libc's `can_frame`, which the
-/// socketcan crate converts, and the control message walked with the CMSG macros.)
-#[allow(unsafe_code)]
-fn read_with_drops(fd: std::os::fd::RawFd) -> std::io::Result<(libc::can_frame, Option<u32>)> {
-    // SAFETY: can_frame is plain old data; all-zero is a valid value.
-    let mut frame: libc::can_frame = unsafe { std::mem::zeroed() };
-    let mut iov =
-        libc::iovec { iov_base: (&mut frame as *mut libc::can_frame).cast(), iov_len: size_of::<libc::can_frame>() };
-    // Room for one u32 control message (and some to spare), 8-byte aligned.
-    let mut control = [0u64; 8];
-    // SAFETY: msghdr is plain old data.
-    let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
-    msg.msg_iov = &mut iov;
-    msg.msg_iovlen = 1;
-    msg.msg_control = control.as_mut_ptr().cast();
-    msg.msg_controllen = size_of_val(&control) as _;
-    // SAFETY: fd is a socket; msg points at live buffers of the sizes given.
-    let n = unsafe { libc::recvmsg(fd, &mut msg, 0) };
-    if n < 0 {
-        return Err(std::io::Error::last_os_error());
-    }
-    if n as usize != size_of::<libc::can_frame>() {
+/// The size of a classic CAN frame as the kernel hands it over (`struct can_frame`).
+const CAN_MTU: usize = 16;
+
+/// One `recvmsg` (nix): the frame's bytes as the kernel wrote them and, when it
+/// attached it, the socket's drop counter (`SO_RXQ_OVFL`).
+fn read_with_drops(fd: std::os::fd::RawFd) -> std::io::Result<([u8; CAN_MTU], Option<u32>)> {
+    use nix::sys::socket::{ControlMessageOwned, MsgFlags, recvmsg};
+    let mut buf = [0u8; CAN_MTU];
+    let mut control = nix::cmsg_space!(u32);
+    let mut iov = [std::io::IoSliceMut::new(&mut buf)];
+    let msg = recvmsg::<()>(fd, &mut iov, Some(&mut control), MsgFlags::empty())?;
+    let n = msg.bytes;
+    let dropped = msg
+        .cmsgs()?
+        .filter_map(|c| match c {
+            ControlMessageOwned::RxqOvfl(d) => Some(d),
+            _ => None,
+        })
+        .last();
+    if n != CAN_MTU {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidData,
             format!("a {n}-byte read is not a CAN frame"),
         ));
     }
-    let mut dropped = None;
-    // SAFETY: the CMSG_* walk stays within msg_control as the kernel filled it.
-    unsafe {
-        let mut c = libc::CMSG_FIRSTHDR(&msg);
-        while !c.is_null() {
-            if (*c).cmsg_level == libc::SOL_SOCKET
-                && (*c).cmsg_type == libc::SO_RXQ_OVFL
-                && (*c).cmsg_len as usize >= libc::CMSG_LEN(size_of::<u32>() as u32) as usize
-            {
-                dropped = Some(std::ptr::read_unaligned(libc::CMSG_DATA(c).cast::<u32>()));
-            }
-            c = libc::CMSG_NXTHDR(&msg, c);
-        }
-    }
-    Ok((frame, dropped))
+    Ok((buf, dropped))
+}
+
+/// A `struct can_frame` read off the socket as the socketcan crate's frame: the id word
+/// (native byte order, flags in its top bits), the length at byte 4, the data from byte 8.
+fn frame_of(raw: &[u8; CAN_MTU]) -> (u32, socketcan::CanFrame) {
+    let can_id = u32::from_ne_bytes([raw[0], raw[1], raw[2], raw[3]]);
+    let len = usize::from(raw[4]).min(8);
+    let data = &raw[8..8 + len];
+    let id: Id = if can_id & libc::CAN_EFF_FLAG != 0 {
+        socketcan::ExtendedId::new(can_id & libc::CAN_EFF_MASK).expect("masked to 29 bits").into()
+    } else {
+        StandardId::new((can_id & libc::CAN_SFF_MASK) as u16).expect("masked to 11 bits").into()
+    };
+    let frame = if can_id & libc::CAN_ERR_FLAG != 0 {
+        socketcan::CanFrame::Error(socketcan::CanErrorFrame::new_error(can_id, &raw[8..16]).expect("8 bytes"))
+    } else if can_id & libc::CAN_RTR_FLAG != 0 {
+        socketcan::CanFrame::new_remote(id, len).expect("dlc <= 8")
+    } else {
+        socketcan::CanFrame::new(id, data).expect("<= 8 bytes")
+    };
+    (can_id, frame)
 }
