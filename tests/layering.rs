@@ -157,3 +157,24 @@ fn the_check_finds_an_upward_import() {
     let quiet = "// crate::cli is named here\n#[cfg(test)]\nmod tests {\n    use crate::cli::X;\n}\n";
     assert!(check_file("src/od/x.rs", quiet, &layers).is_empty());
 }
+
+/// canopen-rs gives codecs only (ARCHITECTURE.md, "Why canopen-rs for codecs only"): no
+/// code outside `src/canopen/` names it, so none of its types is in our public API.
+#[test]
+fn canopen_rs_is_named_only_inside_the_protocol_core() {
+    let mut files = Vec::new();
+    rust_files(&Path::new(ROOT).join("src"), &mut files);
+    let mut bad = Vec::new();
+    for f in &files {
+        let rel = f.strip_prefix(ROOT).unwrap().to_string_lossy().trim_start_matches('/').to_string();
+        if rel.starts_with("src/canopen/") {
+            continue;
+        }
+        for (n, line) in code_lines(&std::fs::read_to_string(f).unwrap()) {
+            if line.contains("canopen_rs") {
+                bad.push(format!("{rel}:{n}: {}", line.trim()));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "canopen-rs named outside src/canopen/:\n{}", bad.join("\n"));
+}

@@ -173,7 +173,7 @@ async fn tpdo_remapping_and_sync_tpdos() {
         direction: Direction::Tpdo,
         number: 1,
         cob_id: PdoConfig::default_cob_id(Direction::Tpdo, 1, N),
-        transmission: canopen_rs::TransmissionType::SynchronousCyclic(2),
+        transmission: morphd::canopen::pdo::Transmission::every_sync(2).unwrap(),
         inhibit_100us: None,
         map: map.clone(),
     };
@@ -360,7 +360,7 @@ async fn rpdos_apply_at_sync_and_wrong_lengths_are_reported() {
         direction: Direction::Rpdo,
         number: 1,
         cob_id: PdoConfig::default_cob_id(Direction::Rpdo, 1, N),
-        transmission: canopen_rs::TransmissionType::SynchronousCyclic(1),
+        transmission: morphd::canopen::pdo::Transmission::every_sync(1).unwrap(),
         inhibit_100us: None,
         map,
     };

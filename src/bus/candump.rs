@@ -29,61 +29,42 @@ impl LogRecord {
     pub fn to_line(&self) -> String {
         format!("({}.{:06}) {} {}", self.time.as_secs(), self.time.subsec_micros(), self.iface, self.frame)
     }
+}
 
-    /// Parses one line; `file` and `line` name it in errors.
-    pub fn parse(text: &str, file: &str, line: usize) -> Result<LogRecord, CandumpError> {
-        let bad = |reason: &str| CandumpError::Malformed {
-            file: file.to_string(),
-            line,
-            text: text.to_string(),
-            reason: reason.to_string(),
-        };
-        let mut parts = text.split_whitespace();
-        let (Some(ts), Some(iface), Some(body), None) = (parts.next(), parts.next(), parts.next(), parts.next()) else {
-            return Err(bad("a record has three fields: (timestamp) interface ID#DATA"));
-        };
-        let ts = ts
-            .strip_prefix('(')
-            .and_then(|t| t.strip_suffix(')'))
-            .ok_or_else(|| bad("the timestamp is not in parentheses"))?;
-        let (secs, micros) = ts.split_once('.').ok_or_else(|| bad("the timestamp has no '.'"))?;
-        let all_digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
-        if !all_digits(secs) || micros.len() != 6 || !all_digits(micros) {
-            return Err(bad("the timestamp is not seconds.microseconds (6 digits)"));
-        }
-        let secs: u64 = secs.parse().map_err(|_| bad("the timestamp's seconds do not fit 64 bits"))?;
-        let micros: u32 = micros.parse().expect("six digits");
-        if body.contains("##") {
-            return Err(bad("CAN FD frames (##) are not CANopen classic frames"));
-        }
-        let (id, data) = body.split_once('#').ok_or_else(|| bad("the frame has no '#'"))?;
-        if id.len() != 3 {
-            return Err(bad(if id.len() == 8 {
-                "29-bit identifiers are not used by CANopen"
-            } else {
-                "the identifier is not 3 hex digits"
-            }));
-        }
-        let raw = u16::from_str_radix(id, 16).map_err(|_| bad("the identifier is not hexadecimal"))?;
-        let cob = CobId::new(raw).map_err(|_| bad("the identifier is above 0x7FF"))?;
-        let frame = if let Some(len) = data.strip_prefix('R') {
-            let len = if len.is_empty() {
-                0
-            } else {
-                len.parse::<u8>().ok().filter(|l| *l <= 8).ok_or_else(|| bad("a remote frame length is 0..8"))?
-            };
-            Frame::remote(cob, len)
-        } else {
-            let clean: String = data.chars().filter(|c| *c != '.').collect();
-            if !clean.len().is_multiple_of(2) || clean.len() > 16 || !clean.chars().all(|c| c.is_ascii_hexdigit()) {
-                return Err(bad("the data is not 0..8 bytes of hex pairs"));
-            }
-            let bytes: Vec<u8> =
-                (0..clean.len()).step_by(2).map(|i| u8::from_str_radix(&clean[i..i + 2], 16).expect("hex")).collect();
-            Frame::new(cob, &bytes).expect("at most 8 bytes")
-        };
-        Ok(LogRecord { time: Duration::new(secs, micros * 1000), iface: iface.to_string(), frame })
+/// The CANopen frame of a candump record: a classic frame with an 11-bit identifier, data
+/// or remote; `None` for what CANopen does not use here (29-bit identifiers, error and FD
+/// frames).
+pub fn canopen_frame(frame: &socketcan::CanAnyFrame) -> Option<Frame> {
+    use socketcan::{CanAnyFrame, EmbeddedFrame, Id};
+    let standard = |id: Id| match id {
+        Id::Standard(id) => CobId::new(id.as_raw()).ok(),
+        Id::Extended(_) => None,
+    };
+    match frame {
+        CanAnyFrame::Normal(f) => standard(f.id()).and_then(|c| Frame::new(c, f.data()).ok()),
+        CanAnyFrame::Remote(f) => standard(f.id()).map(|c| Frame::remote(c, u8::try_from(f.dlc()).unwrap_or(8))),
+        CanAnyFrame::Error(_) | CanAnyFrame::Fd(_) => None,
     }
+}
+
+/// Parses one line with the socketcan crate's candump reader (the one `monitor --replay`
+/// uses); `file` and `line` name it in errors.
+pub fn parse_line(text: &str, file: &str, line: usize) -> Result<LogRecord, CandumpError> {
+    let bad = |reason: String| CandumpError::Malformed { file: file.to_string(), line, text: text.to_string(), reason };
+    // can-utils (canplayer's `parse_canframe`) takes '.' between data bytes; the crate's
+    // reader does not: they go before it reads the line.
+    let line_text = match text.split_once('#') {
+        Some((head, data)) if data.contains('.') => format!("{head}#{}", data.replace('.', "")),
+        _ => text.to_string(),
+    };
+    let rec = match socketcan::dump::Reader::from_reader(line_text.as_bytes()).next_record() {
+        Ok(Some(rec)) => rec,
+        Ok(None) => return Err(bad("an empty line".into())),
+        Err(e) => return Err(bad(e.to_string())),
+    };
+    let frame = canopen_frame(&rec.frame)
+        .ok_or_else(|| bad(format!("{:X} is not a CANopen frame (11-bit identifier, classic CAN)", rec.frame)))?;
+    Ok(LogRecord { time: Duration::from_micros(rec.t_us), iface: rec.device, frame })
 }
 
 /// Reads every record of a log; blank lines are allowed, anything else malformed is an error.
@@ -94,7 +75,7 @@ pub fn read_all(reader: impl BufRead, file: &str) -> Result<Vec<LogRecord>, Cand
         if line.trim().is_empty() {
             continue;
         }
-        out.push(LogRecord::parse(line.trim(), file, i + 1)?);
+        out.push(parse_line(line.trim(), file, i + 1)?);
     }
     Ok(out)
 }
@@ -134,18 +115,18 @@ mod tests {
 
     #[test]
     fn round_trip_and_forms() {
-        let r = LogRecord::parse("(1436509052.249713) vcan0 181#0102AABB", "t", 1).unwrap();
+        let r = parse_line("(1436509052.249713) vcan0 181#0102AABB", "t", 1).unwrap();
         assert_eq!(r.time, Duration::new(1436509052, 249_713_000));
         assert_eq!(r.frame.raw_id(), 0x181);
         assert_eq!(r.frame.data(), &[1, 2, 0xAA, 0xBB]);
         assert_eq!(r.to_line(), "(1436509052.249713) vcan0 181#0102AABB");
-        let e = LogRecord::parse("(0.000001) can0 080#", "t", 1).unwrap();
+        let e = parse_line("(0.000001) can0 080#", "t", 1).unwrap();
         assert!(e.frame.is_empty());
         assert_eq!(e.to_line(), "(0.000001) can0 080#");
-        let rtr = LogRecord::parse("(1.000000) can0 701#R", "t", 1).unwrap();
+        let rtr = parse_line("(1.000000) can0 701#R", "t", 1).unwrap();
         assert!(rtr.frame.is_remote());
         assert_eq!(rtr.to_line(), "(1.000000) can0 701#R");
-        let dotted = LogRecord::parse("(1.000000) can0 181#01.02", "t", 1).unwrap();
+        let dotted = parse_line("(1.000000) can0 181#01.02", "t", 1).unwrap();
         assert_eq!(dotted.frame.data(), &[1, 2]);
     }
 
@@ -164,7 +145,7 @@ mod tests {
             "(1.000000) can0 181#01 extra",
         ];
         for (i, text) in cases.iter().enumerate() {
-            let err = LogRecord::parse(text, "run.log", i + 7).unwrap_err();
+            let err = parse_line(text, "run.log", i + 7).unwrap_err();
             let msg = err.to_string();
             assert!(msg.starts_with(&format!("run.log:{}:", i + 7)), "{msg}");
         }

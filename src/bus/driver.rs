@@ -29,7 +29,7 @@ use crate::canopen::{Frame, NodeId};
 
 /// Which way a tapped frame went.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Direction {
+pub enum TapDirection {
     Rx,
     Tx,
 }
@@ -47,7 +47,7 @@ pub enum TapFrame {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Tapped {
     pub wall: SystemTime,
-    pub direction: Direction,
+    pub direction: TapDirection,
     pub frame: TapFrame,
 }
 
@@ -128,7 +128,7 @@ struct Outlets {
 }
 
 impl Outlets {
-    fn tap(&mut self, direction: Direction, frame: TapFrame) {
+    fn tap(&mut self, direction: TapDirection, frame: TapFrame) {
         if self.taps.is_empty() {
             return;
         }
@@ -180,13 +180,13 @@ async fn run(
                 Ok(Input::Frame(f)) => {
                     tracing::trace!(bus = link.name(), "rx {f}");
                     stats.lock().expect("stats").frame(&f, false, Instant::now().into_std());
-                    out.tap(Direction::Rx, TapFrame::CanOpen(f));
+                    out.tap(TapDirection::Rx, TapFrame::CanOpen(f));
                     master.handle_frame(f, now());
                 }
                 Ok(Input::Foreign(what)) => {
                     stats.lock().expect("stats").foreign();
                     tracing::debug!(bus = link.name(), "a frame CANopen does not use: {what}");
-                    out.tap(Direction::Rx, TapFrame::Foreign(what));
+                    out.tap(TapDirection::Rx, TapFrame::Foreign(what));
                 }
                 Ok(Input::Link(ev)) => {
                     if let LinkEvent::Down { .. } = &ev {
@@ -259,7 +259,7 @@ async fn run(
                     }
                     tracing::trace!(bus = link.name(), "tx {f}");
                     stats.lock().expect("stats").frame(&f, true, Instant::now().into_std());
-                    out.tap(Direction::Tx, TapFrame::CanOpen(f));
+                    out.tap(TapDirection::Tx, TapFrame::CanOpen(f));
                 }
                 Err(BusError::Closed) => return Ok(()),
                 Err(_) => {

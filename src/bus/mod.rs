@@ -13,7 +13,7 @@ pub mod socketcan;
 pub mod stats;
 pub mod timer;
 
-pub use driver::{Direction, TapFrame, Tapped, spawn, spawn_precise};
+pub use driver::{TapDirection, TapFrame, Tapped, spawn, spawn_precise};
 pub use error::BusError;
 pub use handle::{BusHandle, RequestError};
 pub use link::{Link, LinkEvent};

@@ -187,3 +187,36 @@ fn frame_of(raw: &[u8; CAN_MTU]) -> (u32, socketcan::CanFrame) {
     };
     (can_id, frame)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `struct can_frame` as the kernel writes it.
+    fn raw(can_id: u32, data: &[u8]) -> [u8; CAN_MTU] {
+        let mut b = [0u8; CAN_MTU];
+        b[..4].copy_from_slice(&can_id.to_ne_bytes());
+        b[4] = u8::try_from(data.len()).unwrap();
+        b[8..8 + data.len()].copy_from_slice(data);
+        b
+    }
+
+    #[test]
+    fn the_kernels_frame_bytes_decode_as_candump_writes_them() {
+        let cases = [
+            (raw(0x181, &[0x37, 0x02, 0xAA]), "181#3702AA"),
+            (raw(0x701 | libc::CAN_RTR_FLAG, &[]), "701#R"),
+            (raw(0x1234_5678 | libc::CAN_EFF_FLAG, &[0xDE, 0xAD]), "12345678#DEAD"),
+            (raw(libc::CAN_ERR_FLAG | libc::CAN_ERR_BUSOFF, &[0; 8]), "20000040#0000000000000000"),
+        ];
+        for (bytes, candump) in cases {
+            let (_, f) = frame_of(&bytes);
+            assert_eq!(format!("{f:X}"), candump);
+        }
+        // A remote frame's length is its DLC, not data: "#R" followed by it.
+        let (_, f) = frame_of(&raw(0x701 | libc::CAN_RTR_FLAG, &[]));
+        assert!(matches!(f, socketcan::CanFrame::Remote(_)));
+        let (id, f) = frame_of(&raw(libc::CAN_ERR_FLAG | libc::CAN_ERR_BUSOFF, &[0; 8]));
+        assert!(matches!(f, socketcan::CanFrame::Error(_)) && id & libc::CAN_ERR_BUSOFF != 0);
+    }
+}

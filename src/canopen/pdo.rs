@@ -141,6 +141,25 @@ impl PdoMap {
     }
 }
 
+/// A PDO's transmission type (sub-index 2 of its communication parameter, CiA 301). Our
+/// own type at the edge of canopen-rs, whose codec gives the byte: callers never name
+/// the crate's types.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Transmission(TransmissionType);
+
+impl Transmission {
+    /// Synchronous and cyclic: sent (TPDO) or applied (RPDO) at every `n`-th SYNC.
+    /// `None` outside 1..=240.
+    pub fn every_sync(n: u8) -> Option<Transmission> {
+        (1..=240).contains(&n).then_some(Transmission(TransmissionType::SynchronousCyclic(n)))
+    }
+
+    /// The byte the communication parameter holds.
+    pub fn to_byte(self) -> u8 {
+        self.0.to_byte()
+    }
+}
+
 /// A complete PDO configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PdoConfig {
@@ -148,7 +167,7 @@ pub struct PdoConfig {
     /// 1..=4.
     pub number: u8,
     pub cob_id: CobId,
-    pub transmission: TransmissionType,
+    pub transmission: Transmission,
     /// TPDO inhibit time in 100 us, if it is to be written.
     pub inhibit_100us: Option<u16>,
     pub map: PdoMap,

@@ -179,7 +179,6 @@ pub fn replay(
     out: &mut impl Write,
     describe: impl Fn(&crate::canopen::Frame) -> Option<String>,
 ) -> anyhow::Result<ReplaySummary> {
-    use socketcan::{CanAnyFrame, EmbeddedFrame, Id};
     let bad = std::rc::Rc::new(std::cell::RefCell::new(Vec::new()));
     let mut reader = socketcan::dump::Reader::from_reader(Utf8Lines::new(log, std::rc::Rc::clone(&bad)));
     let mut s = ReplaySummary::default();
@@ -203,21 +202,7 @@ pub fn replay(
             }
         };
         let time = Duration::from_micros(rec.t_us);
-        let frame = match &rec.frame {
-            CanAnyFrame::Normal(f) => match f.id() {
-                Id::Standard(id) => crate::canopen::CobId::new(id.as_raw())
-                    .ok()
-                    .and_then(|c| crate::canopen::Frame::new(c, f.data()).ok()),
-                Id::Extended(_) => None,
-            },
-            CanAnyFrame::Remote(f) => match f.id() {
-                Id::Standard(id) => crate::canopen::CobId::new(id.as_raw())
-                    .ok()
-                    .map(|c| crate::canopen::Frame::remote(c, f.dlc() as u8)),
-                Id::Extended(_) => None,
-            },
-            _ => None,
-        };
+        let frame = crate::bus::candump::canopen_frame(&rec.frame);
         match frame {
             Some(frame) => {
                 // Filtered out (`--node`): neither shown nor counted.

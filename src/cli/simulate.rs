@@ -112,7 +112,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
         csv.push('\n');
     }
     std::fs::write(&args.csv, csv).with_context(|| format!("writing {}", args.csv.display()))?;
-    let pts = |f: fn(&offline::Sample) -> f64| samples.iter().map(|s| (s.t_s, f(s))).collect::<Vec<_>>();
+    let pts = |f: fn(&offline::SimSample) -> f64| samples.iter().map(|s| (s.t_s, f(s))).collect::<Vec<_>>();
     let panels = [
         Panel {
             y_label: "linear position [mm]",

@@ -28,7 +28,7 @@ pub struct Config {
     pub supervision: Supervision,
     pub control: Control,
     pub sim: Sim,
-    pub drives: Vec<Drive>,
+    pub drives: Vec<DriveConfig>,
 }
 
 /// Parameters of the simulated drive only (never used with real hardware).
@@ -183,7 +183,7 @@ impl Strategy {
 /// What the host's position loop measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Feedback {
+pub enum FeedbackSource {
     /// The skin displacement (the paper's "control feedback").
     Lvdt,
     /// The actuator's own position (encoder counts).
@@ -194,7 +194,7 @@ pub enum Feedback {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Control {
     pub strategy: Strategy,
-    pub feedback: Feedback,
+    pub feedback: FeedbackSource,
     /// K_Pp of the host loop, 1/s: a speed reference per position error (paper, Eq. 25).
     pub position_kp_per_s: f64,
     /// `host_cascade`: how long a drive's feedback TPDO may be late before a quick stop;
@@ -211,7 +211,7 @@ impl Default for Control {
     fn default() -> Self {
         Control {
             strategy: Strategy::DrivePosition,
-            feedback: Feedback::Lvdt,
+            feedback: FeedbackSource::Lvdt,
             position_kp_per_s: 2.0,
             host_feedback_timeout: Duration::from_millis(100),
             setpoint_ack_timeout: Duration::from_millis(250),
@@ -294,7 +294,7 @@ pub fn check_api_token(t: &str) -> Result<(), String> {
 
 /// One actuator and its drive.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Drive {
+pub struct DriveConfig {
     pub name: String,
     pub node_id: NodeId,
     pub chord_percent: f64,

@@ -160,8 +160,8 @@ impl Validator<'_> {
         let feedback = match &c.feedback {
             None => d.feedback,
             Some(v) => match v.get_ref().as_str() {
-                "lvdt" => Feedback::Lvdt,
-                "encoder" => Feedback::Encoder,
+                "lvdt" => FeedbackSource::Lvdt,
+                "encoder" => FeedbackSource::Encoder,
                 other => {
                     return Err(self.err(
                         v,
@@ -539,7 +539,7 @@ impl Validator<'_> {
         })
     }
 
-    fn supervision(&self, s: &RawSupervision, drives: &[Drive]) -> R<Supervision> {
+    fn supervision(&self, s: &RawSupervision, drives: &[DriveConfig]) -> R<Supervision> {
         let by_name: HashMap<&str, usize> = drives.iter().enumerate().map(|(i, d)| (d.name.as_str(), i)).collect();
         let mut neighbours = Vec::new();
         for [a, b] in s.neighbours.get_ref() {
@@ -644,11 +644,11 @@ impl Validator<'_> {
         })
     }
 
-    fn drives(&self, list: &Spanned<Vec<RawDrive>>) -> R<Vec<Drive>> {
+    fn drives(&self, list: &Spanned<Vec<RawDrive>>) -> R<Vec<DriveConfig>> {
         if let Err(message) = super::model::check_drive_count(list.get_ref().len()) {
             return Err(self.err(list, "drives", message));
         }
-        let mut out: Vec<Drive> = Vec::new();
+        let mut out: Vec<DriveConfig> = Vec::new();
         for (i, d) in list.get_ref().iter().enumerate() {
             let key = |k: &str| format!("drives[{}].{k}", i + 1);
             let name = d.name.get_ref().trim().to_string();
@@ -723,7 +723,7 @@ impl Validator<'_> {
                     format!("travel {min}..{max} mm is empty: travel_min_mm must be below travel_max_mm"),
                 ));
             }
-            out.push(Drive {
+            out.push(DriveConfig {
                 name,
                 node_id,
                 chord_percent: chord,

@@ -38,7 +38,7 @@ pub struct Options {
     pub stop: Option<Arc<AtomicBool>>,
 }
 
-struct Job<'a> {
+struct DriveJob<'a> {
     h: &'a BusHandle,
     od: &'a ObjectDictionary,
     node: NodeId,
@@ -52,7 +52,7 @@ fn same(a: &Value, b: &Value) -> bool {
     a == b || a.numeric_cmp(b) == Some(std::cmp::Ordering::Equal)
 }
 
-impl Job<'_> {
+impl DriveJob<'_> {
     /// A failed step, with the request error's abort code.
     fn failed(
         &self,
@@ -435,7 +435,7 @@ pub async fn commission(
                 stored: false,
                 dcf: None,
             };
-            let mut job = Job { h: &h, od: &od, node: p.node, report, first_round_trip };
+            let mut job = DriveJob { h: &h, od: &od, node: p.node, report, first_round_trip };
             let t0 = tokio::time::Instant::now();
             tracing::info!(node = %p.node, drive = %p.name, "node {} ({}): commissioning", p.node, p.name);
             match job.run(&p, &config, &opts).await {

@@ -4,11 +4,9 @@
 
 pub mod host_loop;
 
-use canopen_rs::TransmissionType;
-
-use crate::canopen::pdo::{Direction, PdoConfig, PdoError, PdoMap};
+use crate::canopen::pdo::{Direction, PdoConfig, PdoError, PdoMap, Transmission};
 use crate::canopen::{NodeId, ObjectIndex};
-use crate::config::{Config, Drive, Strategy};
+use crate::config::{Config, DriveConfig, Strategy};
 use crate::gains::{GainError, OutOfRange, gain_table, table::checked_values};
 use crate::od::{LimitError, ObjectDictionary, Value};
 
@@ -104,7 +102,7 @@ pub fn feedback_pdo(od: &ObjectDictionary, node: NodeId) -> Result<PdoConfig, Pd
         direction: Direction::Tpdo,
         number: 1,
         cob_id: PdoConfig::default_cob_id(Direction::Tpdo, 1, node),
-        transmission: TransmissionType::SynchronousCyclic(1),
+        transmission: Transmission::every_sync(1).expect("1 is in 1..=240"),
         inhibit_100us: None,
         map: feedback_map(od)?,
     })
@@ -117,7 +115,7 @@ pub fn setpoint_pdo(od: &ObjectDictionary, node: NodeId, strategy: Strategy) -> 
         direction: Direction::Rpdo,
         number: 1,
         cob_id: PdoConfig::default_cob_id(Direction::Rpdo, 1, node),
-        transmission: TransmissionType::SynchronousCyclic(1),
+        transmission: Transmission::every_sync(1).expect("1 is in 1..=240"),
         inhibit_100us: None,
         map: setpoint_map(od, strategy)?,
     })
@@ -126,7 +124,7 @@ pub fn setpoint_pdo(od: &ObjectDictionary, node: NodeId, strategy: Strategy) -> 
 /// Everything a drive gets but its gains, in the order it is written: motor and sensor
 /// data first (they need the power stage off), then limits, profile, mode, heartbeats.
 /// Returns the part before the gains and the part after.
-pub fn drive_params(config: &Config, drive: &Drive) -> (Vec<Param>, Vec<Param>) {
+pub fn drive_params(config: &Config, drive: &DriveConfig) -> (Vec<Param>, Vec<Param>) {
     let m = &config.motor;
     let p = &config.profile;
     let cpm = config.mechanism.counts_per_mm();
@@ -188,7 +186,7 @@ pub fn drive_params(config: &Config, drive: &Drive) -> (Vec<Param>, Vec<Param>) 
     (params, after)
 }
 
-pub fn plan(config: &Config, od: &ObjectDictionary, drive: &Drive) -> Result<DrivePlan, PlanError> {
+pub fn plan(config: &Config, od: &ObjectDictionary, drive: &DriveConfig) -> Result<DrivePlan, PlanError> {
     let rows = gain_table(&config.gains.resolve(&config.motor), &config.factors, od)?;
     let gains = checked_values(&rows).map_err(PlanError::OutOfRange)?;
     let (mut params, after) = drive_params(config, drive);

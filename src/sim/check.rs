@@ -359,9 +359,9 @@ fn host_step(config: &Config, od: &Arc<ObjectDictionary>, rows: &[GainRow], k: f
         MOTION_PERIOD_S,
         None,
     );
-    let measured = |s: &super::offline::Sample| match c.control.feedback {
-        crate::config::Feedback::Lvdt => s.skin_mm,
-        crate::config::Feedback::Encoder => s.position_mm,
+    let measured = |s: &super::offline::SimSample| match c.control.feedback {
+        crate::config::FeedbackSource::Lvdt => s.skin_mm,
+        crate::config::FeedbackSource::Encoder => s.position_mm,
     };
     let samples: Vec<(f64, f64)> = run.samples.iter().map(|s| (s.t_s, measured(s))).collect();
     let (overshoot_pct, settling_ms) = step_figures(&samples, 0.1, 1.0);
@@ -379,8 +379,8 @@ fn host_verdict(config: &Config, od: &Arc<ObjectDictionary>, rows: &[GainRow]) -
         "the host's P loop (K_Pp = {} 1/s on the {}, one SYNC of {} ms late): a 1 mm step with the skin load",
         config.control.position_kp_per_s,
         match config.control.feedback {
-            crate::config::Feedback::Lvdt => "LVDT",
-            crate::config::Feedback::Encoder => "encoder",
+            crate::config::FeedbackSource::Lvdt => "LVDT",
+            crate::config::FeedbackSource::Encoder => "encoder",
         },
         config.network.sync_period.as_millis()
     );

@@ -9,13 +9,13 @@ use std::sync::Arc;
 use super::drive::{self, Drive};
 use super::epos2::Axis;
 use super::paper_model::PAPER_POSITION_KP_PER_S;
-use super::paper_model::{LoopGains, PaperModel, Plant, Reference};
+use super::paper_model::{PaperGains, PaperModel, Plant, Reference};
 use super::profile;
 use super::store::Store;
 use crate::canopen::{NodeId, ObjectIndex};
 use crate::cia402::controlword as cw;
 use crate::config::Config;
-use crate::config::{Feedback, Strategy};
+use crate::config::{FeedbackSource, Strategy};
 use crate::drive_plan::host_loop;
 use crate::gains::table::{checked_values, factor_of};
 use crate::gains::{Factors, GainError, Loop, SiLoop, Term, gain_table};
@@ -41,7 +41,7 @@ impl Scenario {
 
 /// One sample of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Sample {
+pub struct SimSample {
     pub t_s: f64,
     pub reference_mm: f64,
     pub position_mm: f64,
@@ -58,7 +58,7 @@ pub struct Sample {
 pub const CSV_HEADER: &str =
     "t_s,reference_mm,position_mm,skin_mm,speed_reference_rpm,speed_rpm,current_a,voltage_v,demand_mm";
 
-impl Sample {
+impl SimSample {
     pub fn csv(&self) -> String {
         format!(
             "{:.4},{:.5},{:.5},{:.5},{:.3},{:.3},{:.5},{:.4},{:.5}",
@@ -99,11 +99,11 @@ pub enum OfflineError {
 /// what morphd would write: rounded with the configured factors, applied with the drive's
 /// own, `Factors::EPOS2`), and the paper's own position P, K_Pp = 2 1/s (Eq. 25): the
 /// configured position gains are the EPOS2 PID's, which the paper's cascade does not have.
-pub fn paper_gains(config: &Config, od: &ObjectDictionary, source: GainSource) -> Result<LoopGains, OfflineError> {
+pub fn paper_gains(config: &Config, od: &ObjectDictionary, source: GainSource) -> Result<PaperGains, OfflineError> {
     let si = config.gains.resolve(&config.motor);
     let position = SiLoop::pi(PAPER_POSITION_KP_PER_S, 0.0);
     if source == GainSource::Si {
-        return Ok(LoopGains { current: si.current, speed: si.speed, position });
+        return Ok(PaperGains { current: si.current, speed: si.speed, position });
     }
     let rows = gain_table(&si, &config.factors, od)?;
     checked_values(&rows).map_err(OfflineError::OutOfRange)?;
@@ -111,7 +111,7 @@ pub fn paper_gains(config: &Config, od: &ObjectDictionary, source: GainSource) -
     let get = |l, t| {
         rows.iter().find(|r| r.loop_ == l && r.term == t).map_or(0.0, |r| r.epos as f64 * factor_of(&drive, l, t))
     };
-    Ok(LoopGains {
+    Ok(PaperGains {
         current: SiLoop::pi(get(Loop::Current, Term::P), get(Loop::Current, Term::I)),
         speed: SiLoop::pi(get(Loop::Speed, Term::P), get(Loop::Speed, Term::I)),
         position,
@@ -119,7 +119,13 @@ pub fn paper_gains(config: &Config, od: &ObjectDictionary, source: GainSource) -
 }
 
 /// Runs the paper's model for `duration_s`, sampling every `sample_s`.
-pub fn run_paper(config: &Config, gains: LoopGains, scenario: Scenario, duration_s: f64, sample_s: f64) -> Vec<Sample> {
+pub fn run_paper(
+    config: &Config,
+    gains: PaperGains,
+    scenario: Scenario,
+    duration_s: f64,
+    sample_s: f64,
+) -> Vec<SimSample> {
     let mut a = PaperModel::new(Plant::from_config(config), gains, config.sim.time_step);
     let dt = a.time_step().as_secs_f64();
     let steps = (duration_s / dt).round() as u64;
@@ -130,7 +136,7 @@ pub fn run_paper(config: &Config, gains: LoopGains, scenario: Scenario, duration
         let t = k as f64 * dt;
         let reference = scenario.reference_mm(t);
         if k % every == 0 {
-            out.push(Sample {
+            out.push(SimSample {
                 t_s: t,
                 reference_mm: reference,
                 position_mm: a.position_mm(),
@@ -217,15 +223,15 @@ pub fn run_epos2(
         if k % sync_ms == 0 {
             // The TPDO of this SYNC: what the host's loop uses at the next one.
             measured_mm = match c.feedback {
-                Feedback::Lvdt => d.axis.physics.skin_mm(),
-                Feedback::Encoder => d.actual_counts() * mm_per_count,
+                FeedbackSource::Lvdt => d.axis.physics.skin_mm(),
+                FeedbackSource::Encoder => d.actual_counts() * mm_per_count,
             };
         }
         d.cycle(&mut store);
         faults.extend(d.raised.drain(..).map(|r| (t, r.code)));
         if k % every == 0 {
             let m = d.axis.physics.motion;
-            out.push(Sample {
+            out.push(SimSample {
                 t_s: t,
                 reference_mm: reference,
                 position_mm: d.actual_counts() * mm_per_count,
@@ -246,7 +252,7 @@ pub fn run_epos2(
 /// s, EMCY code); after a fault the drive stays in fault, as a real one would.
 #[derive(Debug, Clone)]
 pub struct Epos2Run {
-    pub samples: Vec<Sample>,
+    pub samples: Vec<SimSample>,
     pub faults: Vec<(f64, u16)>,
 }
 

@@ -15,9 +15,11 @@ use crate::gains::SiLoop;
 /// error. It belongs to this model only; an EPOS2's position regulator has no such gain.
 pub const PAPER_POSITION_KP_PER_S: f64 = 2.0;
 
-/// The three loops' gains in SI units.
+/// The paper's three loops' gains in SI units. Not `model::SiGains`: there the position
+/// loop is the EPOS2's PID whose output is a current (A/rad); here it is the paper's P(ID)
+/// whose output is a speed reference (K_Pp in 1/s, Eq. 25), a quantity no EPOS2 has.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LoopGains {
+pub struct PaperGains {
     pub current: SiLoop,
     pub speed: SiLoop,
     pub position: SiLoop,
@@ -49,12 +51,12 @@ pub struct State {
 #[derive(Debug, Clone)]
 pub struct PaperModel {
     pub physics: Physics,
-    pub gains: LoopGains,
+    pub gains: PaperGains,
     pub state: State,
 }
 
 impl PaperModel {
-    pub fn new(plant: Plant, gains: LoopGains, time_step: Duration) -> PaperModel {
+    pub fn new(plant: Plant, gains: PaperGains, time_step: Duration) -> PaperModel {
         PaperModel { physics: Physics::new(plant, time_step.as_secs_f64()), gains, state: State::default() }
     }
 

@@ -43,7 +43,7 @@ fn configuration_follows_the_cia_301_procedure() {
         direction: Direction::Tpdo,
         number: 1,
         cob_id: PdoConfig::default_cob_id(Direction::Tpdo, 1, node),
-        transmission: TransmissionType::SynchronousCyclic(1),
+        transmission: Transmission::every_sync(1).expect("1 is in 1..=240"),
         inhibit_100us: None,
         map: PdoMap::from_od(&od(), &[STATUS, POSITION, ANALOG1]).unwrap(),
     };

@@ -84,7 +84,7 @@ pub fn with_drives(config: &Config, n: usize) -> anyhow::Result<Config> {
     let mut c = config.clone();
     let first = config.drives[0].clone();
     c.drives = (1..=n)
-        .map(|k| crate::config::Drive {
+        .map(|k| crate::config::DriveConfig {
             name: format!("act{k}"),
             node_id: NodeId::new(k as u8).expect("1..=16"),
             ..first.clone()
@@ -135,7 +135,7 @@ pub async fn measure(
     h.send(Vec::new()).await?;
     let mut requests = vec![0u64; nodes.len()];
     while let Ok(t) = tap.try_recv() {
-        if t.direction == bus::Direction::Tx
+        if t.direction == bus::TapDirection::Tx
             && let Some(f) = t.canopen()
             && let Some(i) = nodes.iter().position(|n| f.raw_id() == 0x600 + u16::from(n.get()))
         {

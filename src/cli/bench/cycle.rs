@@ -158,8 +158,9 @@ fn watch_on_own_thread(
             let t0 = Instant::now();
             let mut timeline: Timeline = Vec::with_capacity(capacity);
             let mut sync_sent = Vec::new();
-            let is_sync =
-                |t: &bus::Tapped| t.direction == bus::Direction::Tx && t.canopen().is_some_and(|f| f.raw_id() == 0x080);
+            let is_sync = |t: &bus::Tapped| {
+                t.direction == bus::TapDirection::Tx && t.canopen().is_some_and(|f| f.raw_id() == 0x080)
+            };
             loop {
                 tokio::select! {
                     r = tokio::time::timeout_at(t0 + window, watcher.recv()) => match r {

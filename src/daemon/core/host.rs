@@ -2,7 +2,7 @@
 
 use super::{Action, Core, host_loop};
 use crate::cia402::{State, controlword as cw};
-use crate::config::Feedback as FeedbackSource;
+use crate::config::FeedbackSource;
 use crate::daemon::status::Mode;
 
 impl Core {

@@ -714,7 +714,7 @@ fn host_cascade_closes_k_pp_on_the_lvdt_at_every_feedback() {
 fn host_cascade_on_the_encoder() {
     let mut b = bench_with(|c| {
         c.control.strategy = crate::config::Strategy::HostCascade;
-        c.control.feedback = crate::config::Feedback::Encoder;
+        c.control.feedback = crate::config::FeedbackSource::Encoder;
     });
     b.request(Request::Setpoint(vec![1.0; 4])).unwrap();
     b.feedback(0, ENABLED, 0.75, 0.0);

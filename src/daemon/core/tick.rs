@@ -7,7 +7,7 @@ use super::watch::Lateness;
 use super::{Action, Core, TICK, trim};
 use crate::canopen::NodeId;
 use crate::cia402::controlword as cw;
-use crate::config::Feedback as FeedbackSource;
+use crate::config::FeedbackSource;
 use crate::daemon::events::{Event, Kind};
 use crate::daemon::status::Mode;
 

@@ -6,7 +6,7 @@ use crate::sim::offline::{GainSource, paper_gains};
 
 /// The current and speed gains of configs/wing.toml as a drive applies them (rounded to
 /// EPOS units, converted back with the drive's factors) and the paper's K_Pp = 2 1/s.
-fn wing() -> (Config, LoopGains) {
+fn wing() -> (Config, PaperGains) {
     let c = crate::config::builtin();
     let g = paper_gains(&c, &crate::od::epos2(), GainSource::Drive).unwrap();
     (c, g)
