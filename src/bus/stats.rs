@@ -78,6 +78,8 @@ impl BusCounters {
             Err(SdoError::Aborted { .. }) => self.sdo_aborts += 1,
             Err(SdoError::Protocol { .. }) => self.sdo_protocol_errors += 1,
             Err(SdoError::Gated { .. }) => self.sdo_gated += 1,
+            // Refused before anything went on the bus: no bus event to count.
+            Err(SdoError::TooLarge { .. }) => {}
         }
     }
 }

@@ -141,8 +141,9 @@ impl PdoMaps {
             .map(|(o, v)| {
                 let name = od.and_then(|od| od.entry(*o)).map_or_else(|| o.to_string(), |e| e.name.clone());
                 match v.as_i128() {
-                    Some(w) if *o == objects::STATUSWORD => {
-                        format!("{name} 0x{w:04X} ({})", crate::cia402::State::from_statusword(w as u16))
+                    Some(_) if *o == objects::STATUSWORD && v.as_u16().is_some() => {
+                        let w = v.as_u16().expect("checked");
+                        format!("{name} 0x{w:04X} ({})", crate::cia402::State::from_statusword(w))
                     }
                     Some(w) if *o == objects::CONTROLWORD => format!("{name} 0x{w:04X}"),
                     _ => match unit_of(*o) {

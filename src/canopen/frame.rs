@@ -10,8 +10,10 @@ use super::CobId;
 /// bits of the 34 + 8 len stuffed bits. 8 bytes: 135 bits. (Pure arithmetic: the bus
 /// model and the API's bus budget both use it.)
 pub fn frame_bits(len: usize) -> u32 {
-    let stuffed = 34 + 8 * len as u32;
-    47 + 8 * len as u32 + (stuffed - 1) / 4
+    debug_assert!(len <= 8, "a classic frame carries at most 8 bytes");
+    let len = u32::try_from(len.min(8)).expect("at most 8");
+    let stuffed = 34 + 8 * len;
+    47 + 8 * len + (stuffed - 1) / 4
 }
 
 /// A CAN 2.0A data frame (up to 8 bytes). Remote frames are flagged, not dropped.
@@ -35,7 +37,7 @@ impl Frame {
         }
         let mut d = [0u8; 8];
         d[..data.len()].copy_from_slice(data);
-        Ok(Frame { id, len: data.len() as u8, rtr: false, data: d })
+        Ok(Frame { id, len: u8::try_from(data.len()).expect("checked: at most 8"), rtr: false, data: d })
     }
 
     /// A frame from a raw identifier that protocol code knows to be 11-bit.

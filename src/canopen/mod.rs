@@ -3,6 +3,20 @@
 //! the clock, awaits, or touches a socket: inputs are frames and `now`, outputs are
 //! frames, events and the next deadline.
 
+// Numeric casts are checked (`try_from`) or allowed one by one with the reason they
+// cannot truncate (issue 23): a value sent to a drive is never cut silently. Tests may
+// cast freely.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        clippy::cast_possible_wrap,
+        clippy::cast_precision_loss,
+        clippy::cast_lossless
+    )
+)]
+
 pub mod cob;
 pub mod describe;
 pub mod frame;

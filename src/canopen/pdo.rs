@@ -24,12 +24,14 @@ pub struct Mapped {
 
 impl Mapped {
     pub fn bits(&self) -> u32 {
-        8 * self.data_type.size().expect("mapped types are sized") as u32
+        let bytes = self.data_type.size().expect("mapped types are sized");
+        u32::try_from(8 * bytes).expect("a sized type is at most 8 bytes")
     }
 
     /// The `0xIIIISSLL` value of a mapping entry.
     pub fn mapping_value(&self) -> u32 {
-        MappingEntry::new(self.object.index, self.object.sub, self.bits() as u8).to_u32()
+        let bits = u8::try_from(self.bits()).expect("a sized type is at most 64 bits");
+        MappingEntry::new(self.object.index, self.object.sub, bits).to_u32()
     }
 }
 
@@ -160,6 +162,12 @@ impl Transmission {
     }
 }
 
+/// The sub-index of a mapping parameter that holds entry `i` (from 0): `i + 1`. A PDO
+/// maps at most 64 bits of sized types, so at most 8 entries (`PdoMap::from_od`).
+pub fn mapping_sub(i: usize) -> u8 {
+    u8::try_from(i + 1).expect("a PDO maps at most 8 entries")
+}
+
 /// A complete PDO configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PdoConfig {
@@ -218,7 +226,7 @@ impl PdoConfig {
         w.push((ObjectIndex::new(map, 0), Value::Unsigned(0), DataType::Unsigned8));
         for (i, m) in self.map.entries.iter().enumerate() {
             let (v, t) = u32v(u64::from(m.mapping_value()));
-            w.push((ObjectIndex::new(map, i as u8 + 1), v, t));
+            w.push((ObjectIndex::new(map, mapping_sub(i)), v, t));
         }
         w.push((ObjectIndex::new(map, 0), Value::Unsigned(self.map.entries.len() as u64), DataType::Unsigned8));
         let (v, t) = u32v(cob);

@@ -71,7 +71,7 @@ impl SyncProducer {
             return;
         }
         let behind = now - next;
-        let late = (behind.as_nanos() / self.period.as_nanos().max(1)) as u64;
+        let late = u64::try_from(behind.as_nanos() / self.period.as_nanos().max(1)).unwrap_or(u64::MAX);
         self.missed += late;
         self.pending += 1;
         self.next = Some(if behind > self.period / 2 { now + self.period } else { next + self.period });

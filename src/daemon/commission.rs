@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use super::plan::{DrivePlan, plan};
 use crate::bus::{BusHandle, RequestError};
 use crate::canopen::nmt::NmtCommand;
-use crate::canopen::pdo::PdoConfig;
+use crate::canopen::pdo::{PdoConfig, mapping_sub};
 use crate::canopen::sdo::AbortCode;
 use crate::canopen::{NodeId, ObjectIndex};
 use crate::cia402::State;
@@ -119,7 +119,7 @@ impl DriveJob<'_> {
     /// switch on disabled before anything is written.
     async fn power_stage_off(&mut self) -> Result<(), CommissionError> {
         let at = objects::STATUSWORD;
-        let state = |v: Value| State::from_statusword(v.as_i128().unwrap_or(0) as u16);
+        let state = |v: Value| State::from_statusword(v.as_u16().unwrap_or(0));
         let read_failed = |j: &Self, e: RequestError| {
             j.failed(Step::PowerStageOff, Some(at), None, Some(&e), format!("reading the statusword: {e}"))
         };
@@ -184,7 +184,7 @@ impl DriveJob<'_> {
             (ObjectIndex::new(map, 0), Value::Unsigned(pdo.map.entries.len() as u64)),
         ];
         for (i, m) in pdo.map.entries.iter().enumerate() {
-            v.push((ObjectIndex::new(map, i as u8 + 1), Value::Unsigned(u64::from(m.mapping_value()))));
+            v.push((ObjectIndex::new(map, mapping_sub(i)), Value::Unsigned(u64::from(m.mapping_value()))));
         }
         v
     }
@@ -423,7 +423,9 @@ pub async fn commission(
             if k > 0 {
                 // Drive 0 gone before it measured (the sender dropped): start at once.
                 let rt = rt_rx.wait_for(Option::is_some).await.map(|v| v.unwrap_or_default()).unwrap_or_default();
-                tokio::time::sleep(rt.mul_f64(k as f64 / n as f64)).await;
+                let (k, n) = (u32::try_from(k), u32::try_from(n));
+                let (k, n) = (k.expect("drives have node ids 1..=127"), n.expect("likewise"));
+                tokio::time::sleep(rt * k / n).await;
             }
             let report = DriveReport {
                 node: p.node,

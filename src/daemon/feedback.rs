@@ -39,18 +39,23 @@ impl FeedbackDecoder {
     pub fn decode(&self, frame: &Frame) -> Option<Result<Feedback, String>> {
         let cob::CobKind::Tpdo(1, node) = cob::classify(frame.id()) else { return None };
         let (_, lvdt) = self.drives.iter().find(|(n, _)| *n == node)?;
-        Some(self.map.decode(frame.data()).map_err(|e| format!("node {node} TPDO1: {e}")).map(|values| {
+        Some(self.map.decode(frame.data()).map_err(|e| format!("node {node} TPDO1: {e}")).and_then(|values| {
+            // Each value as the type the drive's statusword, position and analog input
+            // have; a dictionary that maps them wider is not the mapping morphd plans.
             let v = |k: usize| values[k].1.as_i128().unwrap_or(0);
-            let counts = v(1) as i32;
-            let mv = v(2) as i16;
-            Feedback {
+            let out_of_range =
+                |what: &str, k| format!("node {node} TPDO1: the {what} {} is out of its type's range", v(k));
+            let statusword = u16::try_from(v(0)).map_err(|_| out_of_range("statusword", 0))?;
+            let counts = i32::try_from(v(1)).map_err(|_| out_of_range("position", 1))?;
+            let mv = i16::try_from(v(2)).map_err(|_| out_of_range("analog input", 2))?;
+            Ok(Feedback {
                 node,
-                statusword: v(0) as u16,
+                statusword,
                 position_counts: counts,
                 position_mm: f64::from(counts) / self.counts_per_mm,
                 lvdt_mv: mv,
                 lvdt_mm: lvdt.displacement_mm(f64::from(mv)),
-            }
+            })
         }))
     }
 }

@@ -44,7 +44,7 @@ where
 }
 
 async fn statusword(h: &BusHandle, node: NodeId) -> Result<u16, RequestError> {
-    Ok(h.read(node, STATUSWORD, DataType::Unsigned16).await?.as_i128().unwrap_or(0) as u16)
+    Ok(h.read(node, STATUSWORD, DataType::Unsigned16).await?.as_u16().unwrap_or(0))
 }
 
 async fn controlword(h: &BusHandle, node: NodeId, word: u16) -> Result<(), RequestError> {
@@ -159,7 +159,8 @@ pub async fn rereference_drive(
     homed?;
     back?;
     let actual = h.read(node, POSITION_ACTUAL, DataType::Integer32).await.map_err(sdo)?;
-    let actual = actual.as_i128().unwrap_or(i128::MAX) as i64;
+    // Out of i64's range is a mismatch all the same: saturated, the check below fails.
+    let actual = actual.as_i128().map_or(i64::MAX, |v| i64::try_from(v).unwrap_or(i64::MAX));
     if (actual - i64::from(counts)).abs() > 1 {
         return Err(ProcedureError::Reference { node, wanted: counts, actual });
     }

@@ -77,7 +77,8 @@ impl LineFile {
             }
             Err(_) => {
                 // Keep the whole lines of the chunk that reached the file, cut the rest.
-                let landed = self.file.metadata().map_or(0, |m| m.len().saturating_sub(self.offset)) as usize;
+                let landed = self.file.metadata().map_or(0, |m| m.len().saturating_sub(self.offset));
+                let landed = usize::try_from(landed).unwrap_or(usize::MAX);
                 let part = &self.buf[..landed.min(self.buf.len())];
                 let keep = part.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
                 if self.file.set_len(self.offset + keep as u64).is_ok() {

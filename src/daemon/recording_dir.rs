@@ -18,7 +18,8 @@ pub const META_FILE: &str = "meta.json";
 
 /// `YYYY-MM-DDTHH:MM:SSZ` of a time since the epoch (UTC; days to civil after H. Hinnant).
 pub fn utc(t: SystemTime) -> String {
-    let secs = t.duration_since(UNIX_EPOCH).unwrap_or_default().as_secs() as i64;
+    let secs = t.duration_since(UNIX_EPOCH).unwrap_or_default().as_secs();
+    let secs = i64::try_from(secs).unwrap_or(i64::MAX);
     let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
     let z = days + 719_468;
     let era = z.div_euclid(146_097);

@@ -353,7 +353,7 @@ async fn quick_stop_by_sdo(h: BusHandle, node: NodeId) -> Result<u16, ProcedureE
     let sdo = |error| ProcedureError::Sdo { node, error };
     h.write(node, objects::CONTROLWORD, &word, DataType::Unsigned16).await.map_err(sdo)?;
     let sw = h.read(node, objects::STATUSWORD, DataType::Unsigned16).await.map_err(sdo)?;
-    Ok(sw.as_i128().unwrap_or(0) as u16)
+    Ok(sw.as_u16().unwrap_or(0))
 }
 
 impl Shell {

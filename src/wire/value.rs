@@ -316,6 +316,11 @@ impl Value {
         }
     }
 
+    /// The integer value as a 16-bit word (a statusword, a controlword), if it is one.
+    pub fn as_u16(&self) -> Option<u16> {
+        self.as_i128().and_then(|v| u16::try_from(v).ok())
+    }
+
     /// Orders two numeric values; integers exactly, reals as `f64`.
     pub fn numeric_cmp(&self, other: &Value) -> Option<Ordering> {
         match (self.as_i128(), other.as_i128()) {

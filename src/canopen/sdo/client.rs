@@ -111,6 +111,14 @@ pub enum SdoError {
         "node {node}, {object}: controlword 0x{word:04X} not sent: an E-stop stands, no drive is powered before a reset"
     )]
     Gated { node: NodeId, object: ObjectIndex, word: u16 },
+    /// Never sent: more bytes than a transfer's 32-bit size field can announce.
+    #[error("node {node}, {object}: {len} bytes are more than one SDO transfer carries (2^32 - 1); nothing was sent")]
+    TooLarge { node: NodeId, object: ObjectIndex, len: usize },
+}
+
+/// A download's size field: `submit` has refused anything longer than 2^32 - 1 bytes.
+fn size_of(data: &[u8]) -> u32 {
+    u32::try_from(data.len()).expect("submit refuses downloads over 2^32 - 1 bytes")
 }
 
 impl SdoError {
@@ -121,6 +129,7 @@ impl SdoError {
             SdoError::Timeout { .. } => AbortCode::TIMEOUT,
             // Nothing went on the wire; this is the code a device gives for the same cause.
             SdoError::Gated { .. } => AbortCode::CANNOT_STORE_STATE,
+            SdoError::TooLarge { .. } => AbortCode::LENGTH_TOO_HIGH,
         }
     }
 }
@@ -230,6 +239,13 @@ impl SdoClient {
 
     /// Queues a request; transfers to one node run one at a time, in order.
     pub fn submit(&mut self, id: RequestId, request: SdoRequest, now: Instant) {
+        if let SdoRequest::Download(object, data) | SdoRequest::BlockDownload(object, data) = &request
+            && u32::try_from(data.len()).is_err()
+        {
+            let (object, len) = (*object, data.len());
+            let result = Err(SdoError::TooLarge { node: self.node, object, len });
+            return self.done.push_back(SdoCompletion { id, object, result });
+        }
         self.queue.push_back((id, request));
         self.start_next(now);
     }
@@ -298,10 +314,10 @@ impl SdoClient {
                 (State::DownloadInitiate { expedited: true }, wire::download_expedited(*o, data))
             }
             SdoRequest::Download(o, data) => {
-                (State::DownloadInitiate { expedited: false }, wire::download_initiate_segmented(*o, data.len() as u32))
+                (State::DownloadInitiate { expedited: false }, wire::download_initiate_segmented(*o, size_of(data)))
             }
             SdoRequest::BlockDownload(o, data) => {
-                (State::BlockDownloadInitiate, block::download_initiate(*o, data.len() as u32))
+                (State::BlockDownloadInitiate, block::download_initiate(*o, size_of(data)))
             }
             SdoRequest::BlockUpload(o) => (State::BlockUploadInitiate, block::upload_initiate(*o, block::MAX_BLKSIZE)),
         };

@@ -202,7 +202,9 @@ impl SdoServer {
                         match access.read(at) {
                             Err(code) => abort(at, code),
                             Ok(data) => {
-                                let size = data.len() as u32;
+                                let Ok(size) = u32::try_from(data.len()) else {
+                                    return abort(at, AbortCode::LENGTH_TOO_HIGH);
+                                };
                                 self.state = State::BlockUploadReady { at, data, blksize, crc: p[0] & 0x04 != 0 };
                                 Some(vec![block::upload_initiate_response(at, size)])
                             }
@@ -294,6 +296,7 @@ impl SdoServer {
         let at = wire::object_of(p);
         match access.read(at) {
             Err(code) => wire::abort(at, code),
+            Ok(data) if u32::try_from(data.len()).is_err() => wire::abort(at, AbortCode::LENGTH_TOO_HIGH),
             Ok(data) => {
                 let reply = wire::upload_response(at, &data);
                 if !(1..=4).contains(&data.len()) {

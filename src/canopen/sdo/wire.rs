@@ -115,11 +115,16 @@ pub fn upload_segment_request(toggle: bool) -> Payload {
     canopen_rs::sdo::encode_upload_segment_request(toggle)
 }
 
+/// The bytes of an expedited transfer's 4 that `len` (1..=4) leaves unused: its `n` field.
+fn unused_of_four(len: usize) -> u8 {
+    u8::try_from(4 - len).expect("an expedited transfer carries 1..=4 bytes")
+}
+
 /// An expedited download of 1..=4 bytes.
 pub fn download_expedited(at: ObjectIndex, data: &[u8]) -> Payload {
     debug_assert!((1..=4).contains(&data.len()));
     let mut p = [0u8; 8];
-    p[0] = CS_1 | (((4 - data.len()) as u8) << 2) | 0x03;
+    p[0] = CS_1 | (unused_of_four(data.len()) << 2) | 0x03;
     p[1..3].copy_from_slice(&at.index.to_le_bytes());
     p[3] = at.sub;
     p[4..4 + data.len()].copy_from_slice(data);
@@ -154,11 +159,12 @@ pub fn upload_response(at: ObjectIndex, data: &[u8]) -> Payload {
     p[1..3].copy_from_slice(&at.index.to_le_bytes());
     p[3] = at.sub;
     if (1..=4).contains(&data.len()) {
-        p[0] = CS_2 | (((4 - data.len()) as u8) << 2) | 0x03;
+        p[0] = CS_2 | (unused_of_four(data.len()) << 2) | 0x03;
         p[4..4 + data.len()].copy_from_slice(data);
     } else {
         p[0] = CS_2 | 0x01;
-        p[4..8].copy_from_slice(&(data.len() as u32).to_le_bytes());
+        let size = u32::try_from(data.len()).expect("the server refuses uploads over 2^32 - 1 bytes");
+        p[4..8].copy_from_slice(&size.to_le_bytes());
     }
     p
 }
@@ -333,7 +339,7 @@ pub mod block {
     /// Segments needed for `len` bytes (at least one) and the unused bytes of the last.
     pub fn layout(len: usize) -> (usize, u8) {
         let segments = len.div_ceil(7).max(1);
-        let unused = (segments * 7 - len) as u8;
+        let unused = u8::try_from(segments * 7 - len).expect("0..=6 bytes of the last segment");
         (segments, unused)
     }
 

@@ -14,7 +14,7 @@ use crate::config::{Config, Strategy};
 
 /// The shortest interval between two admitted setpoints.
 pub fn setpoint_interval(config: &Config) -> Duration {
-    let n = config.drives.len() as f64;
+    let n = f64::from(u8::try_from(config.drives.len()).expect("drives have node ids 1..=127"));
     let sync_s = config.network.sync_period.as_secs_f64();
     let capacity = f64::from(config.bus.bitrate) / f64::from(frame_bits(8));
     let host = if config.control.strategy == Strategy::HostCascade { n } else { 0.0 };

@@ -305,6 +305,9 @@ impl Core {
     fn rpdo_frames(&self, controlword: u16, targets_mm: &[f64], only: Option<&[NodeId]>) -> Vec<Frame> {
         let cpm = self.config.mechanism.counts_per_mm();
         let host = self.host();
+        // Targets are checked against the travel (at most 50 mm, `config::within`) before
+        // they are sent: in counts far inside i64.
+        #[allow(clippy::cast_possible_truncation, reason = "rounded, and within the travel: far inside i64")]
         let values: Vec<i64> = targets_mm.iter().map(|t| if host { 0 } else { (t * cpm).round() as i64 }).collect();
         self.frames(controlword, &values, only)
     }

@@ -50,6 +50,7 @@ impl Core {
                     why: "its LVDT reading is out of range",
                 });
             }
+            #[allow(clippy::cast_possible_truncation, reason = "rounded, and within i32's range: checked above")]
             job.push((node, counts as i32));
         }
         self.start(Job::Rereference(job));
