@@ -55,15 +55,10 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             let code = morphd::cli::exit::code_of(&e);
-            // Our error messages usually carry their cause's text already: print a cause
-            // only when it adds something.
-            let mut lines = vec![e.to_string()];
-            for cause in e.chain().skip(1) {
-                let text = cause.to_string();
-                if !lines.iter().any(|l| l.contains(&text)) {
-                    lines.push(text);
-                }
-            }
+            // An error that writes its cause into its message does not also give it as
+            // its source (`#[error(transparent)]`, a `cause` field): each line of the
+            // chain is said once, as it is.
+            let lines: Vec<String> = e.chain().map(ToString::to_string).collect();
             let mut out = morphd::cli::diag::format_line(
                 morphd::cli::diag::Level::Error,
                 &lines[0],

@@ -20,8 +20,8 @@ pub struct LogRecord {
 pub enum CandumpError {
     #[error("{file}:{line}: {reason}: {text:?} (expected e.g. \"(1436509052.249713) vcan0 181#0102\")")]
     Malformed { file: String, line: usize, text: String, reason: String },
-    #[error("{file}: {source}")]
-    Io { file: String, source: io::Error },
+    #[error("{file}: {cause}")]
+    Io { file: String, cause: io::Error },
 }
 
 impl LogRecord {
@@ -71,7 +71,7 @@ pub fn parse_line(text: &str, file: &str, line: usize) -> Result<LogRecord, Cand
 pub fn read_all(reader: impl BufRead, file: &str) -> Result<Vec<LogRecord>, CandumpError> {
     let mut out = Vec::new();
     for (i, line) in reader.lines().enumerate() {
-        let line = line.map_err(|source| CandumpError::Io { file: file.to_string(), source })?;
+        let line = line.map_err(|cause| CandumpError::Io { file: file.to_string(), cause })?;
         if line.trim().is_empty() {
             continue;
         }

@@ -21,8 +21,8 @@ pub enum BusError {
     NotCan { iface: String, link_type: String },
     #[error("{iface:?} is not a Linux interface name: 1..15 characters, no '/' or blanks (e.g. can0, vcan0)")]
     BadName { iface: String },
-    #[error("CAN interface {iface:?}: {source}")]
-    Io { iface: String, source: io::Error },
+    #[error("CAN interface {iface:?}: {cause}")]
+    Io { iface: String, cause: io::Error },
     #[error("CAN interface {iface:?} is down (or its controller is bus-off)")]
     LinkDown { iface: String },
     #[error("the bus driver has stopped")]
@@ -46,7 +46,7 @@ impl BusError {
                     _ => BusError::NoSuchInterface { iface },
                 }
             }
-            _ => BusError::Io { iface, source: e },
+            _ => BusError::Io { iface, cause: e },
         }
     }
 }

@@ -18,10 +18,10 @@ use crate::od::{DataType, Entry, LimitError, Value, ValueError};
 pub enum RequestError {
     #[error(transparent)]
     Sdo(#[from] SdoError),
-    #[error("node {node}, {object}: {source}")]
-    Value { node: NodeId, object: ObjectIndex, source: ValueError },
-    #[error("node {node}: refused before sending: {source}")]
-    Refused { node: NodeId, source: LimitError },
+    #[error("node {node}, {object}: {cause}")]
+    Value { node: NodeId, object: ObjectIndex, cause: ValueError },
+    #[error("node {node}: refused before sending: {cause}")]
+    Refused { node: NodeId, cause: LimitError },
     #[error("node {node}, {object}: {what} is not readable ({access})")]
     Access { node: NodeId, object: ObjectIndex, what: String, access: &'static str },
     #[error("bus {bus} is down ({reason}): nothing was sent")]
@@ -97,7 +97,7 @@ impl BusHandle {
         {
             data.truncate(n);
         }
-        Value::from_bytes(data_type, &data).map_err(|source| RequestError::Value { node, object, source })
+        Value::from_bytes(data_type, &data).map_err(|cause| RequestError::Value { node, object, cause })
     }
 
     /// Writes a value that must fit `data_type`; nothing is sent otherwise.
@@ -108,7 +108,7 @@ impl BusHandle {
         value: &Value,
         data_type: DataType,
     ) -> Result<(), RequestError> {
-        let data = value.to_bytes(data_type).map_err(|source| RequestError::Value { node, object, source })?;
+        let data = value.to_bytes(data_type).map_err(|cause| RequestError::Value { node, object, cause })?;
         self.download(node, object, data).await
     }
 
@@ -122,7 +122,7 @@ impl BusHandle {
 
     /// Writes a value checked against its dictionary entry (type and limits) first.
     pub async fn write_entry(&self, node: NodeId, entry: &Entry, value: &Value) -> Result<(), RequestError> {
-        entry.check(value, Some(node.get())).map_err(|source| RequestError::Refused { node, source })?;
+        entry.check(value, Some(node.get())).map_err(|cause| RequestError::Refused { node, cause })?;
         self.write(node, entry.index, value, entry.data_type).await
     }
 

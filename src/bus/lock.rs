@@ -27,8 +27,8 @@ pub enum LockError {
          if you know the other side sends no SDO requests"
     )]
     Held { iface: String, holder: String, path: String },
-    #[error("cannot create the interface lock {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error("cannot create the interface lock {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
 }
 
 /// The service's lock folder (`RuntimeDirectory=morphd`, mode 1777, in
@@ -56,7 +56,7 @@ pub fn acquire(iface: &str, command: &str, force: bool) -> Result<Option<Interfa
 /// not waited for: the caller goes on without one (`Ok(None)`), as the expert asked.
 pub fn acquire_in(dir: &Path, iface: &str, command: &str, force: bool) -> Result<Option<InterfaceLock>, LockError> {
     let path = dir.join(format!("morphd-{iface}.lock"));
-    let io = |source| LockError::Io { path: path.display().to_string(), source };
+    let io = |cause| LockError::Io { path: path.display().to_string(), cause };
     // Another user's lock file (the service's, say) is not ours to write, but a lock
     // taken on it read-only is the same lock.
     let (mut file, writable) = match OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path)

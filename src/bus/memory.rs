@@ -119,7 +119,7 @@ pub struct MemoryPort {
 }
 
 fn link_down() -> BusError {
-    BusError::Io { iface: "mem".into(), source: std::io::Error::from_raw_os_error(100) } // ENETDOWN
+    BusError::Io { iface: "mem".into(), cause: std::io::Error::from_raw_os_error(100) } // ENETDOWN
 }
 
 impl MemoryPort {

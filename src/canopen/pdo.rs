@@ -52,8 +52,8 @@ pub enum PdoError {
     Length { got: usize, want: usize },
     #[error("{count} values given for a mapping of {want} objects")]
     Count { count: usize, want: usize },
-    #[error("{object}: {source}")]
-    Value { object: ObjectIndex, source: crate::od::ValueError },
+    #[error("{object}: {cause}")]
+    Value { object: ObjectIndex, cause: crate::od::ValueError },
     #[error("mapping entry 0x{0:08X} is not byte-aligned (bit length {1})")]
     Unaligned(u32, u8),
 }
@@ -119,7 +119,7 @@ impl PdoMap {
         }
         let mut out = Vec::with_capacity(self.bytes());
         for (m, v) in self.entries.iter().zip(values) {
-            out.extend(v.to_bytes(m.data_type).map_err(|source| PdoError::Value { object: m.object, source })?);
+            out.extend(v.to_bytes(m.data_type).map_err(|cause| PdoError::Value { object: m.object, cause })?);
         }
         Ok(out)
     }
@@ -135,7 +135,7 @@ impl PdoMap {
             .map(|m| {
                 let n = m.data_type.size().expect("sized");
                 let v = Value::from_bytes(m.data_type, &data[at..at + n])
-                    .map_err(|source| PdoError::Value { object: m.object, source })?;
+                    .map_err(|cause| PdoError::Value { object: m.object, cause })?;
                 at += n;
                 Ok((m.object, v))
             })

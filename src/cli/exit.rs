@@ -26,18 +26,29 @@ pub const GAINS_REFUSED: u8 = 5;
 /// what, where and what would be accepted.
 pub const INPUT_REFUSED: u8 = 6;
 
-/// An error that ends the process with a code of its own rather than [`FAILED`].
-#[derive(Debug, thiserror::Error)]
-#[error("{source:#}")]
+/// An error that ends the process with a code of its own rather than [`FAILED`]. It is
+/// its error's message and chain, as if it were not there (the code is not text).
+#[derive(Debug)]
 pub struct Coded {
     pub code: u8,
-    #[source]
-    pub source: anyhow::Error,
+    pub error: anyhow::Error,
+}
+
+impl std::fmt::Display for Coded {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        std::fmt::Display::fmt(&self.error, f)
+    }
+}
+
+impl std::error::Error for Coded {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.error.source()
+    }
 }
 
 /// Marks `e` as ending with `code`.
 pub fn coded(code: u8, e: impl Into<anyhow::Error>) -> anyhow::Error {
-    anyhow::Error::new(Coded { code, source: e.into() })
+    anyhow::Error::new(Coded { code, error: e.into() })
 }
 
 /// The exit code an error ends the process with: a [`Coded`] anywhere in its chain, a
@@ -47,18 +58,20 @@ pub fn code_of(e: &anyhow::Error) -> u8 {
         if let Some(c) = cause.downcast_ref::<Coded>() {
             return c.code;
         }
-        if let Some(e) = cause.downcast_ref::<crate::daemon::plan::PlanError>() {
-            use crate::daemon::plan::PlanError;
-            if matches!(e, PlanError::Gains(_) | PlanError::OutOfRange(_)) {
-                return GAINS_REFUSED;
-            }
+        if let Some(e) = cause.downcast_ref::<crate::daemon::plan::PlanError>()
+            && gains_refused(e)
+        {
+            return GAINS_REFUSED;
         }
         if let Some(e) = cause.downcast_ref::<crate::daemon::supervisor::StartError>() {
             use crate::daemon::supervisor::StartError;
+            // Plan and Table are transparent: their inner error is not in the chain.
             match e {
                 StartError::GainsRefused(_) => return GAINS_REFUSED,
+                StartError::Plan(p) if gains_refused(p) => return GAINS_REFUSED,
                 StartError::Commission(_) => return DRIVES,
                 StartError::Interrupted(_) => return INTERRUPTED,
+                StartError::Table(_) => return INPUT_REFUSED,
                 _ => {}
             }
         }
@@ -70,6 +83,11 @@ pub fn code_of(e: &anyhow::Error) -> u8 {
         }
     }
     FAILED
+}
+
+fn gains_refused(e: &crate::daemon::plan::PlanError) -> bool {
+    use crate::daemon::plan::PlanError;
+    matches!(e, PlanError::Gains(_) | PlanError::OutOfRange(_))
 }
 
 pub fn exit(code: u8) -> ExitCode {

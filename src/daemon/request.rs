@@ -41,7 +41,7 @@ pub enum Refusal {
     WrongMode { what: &'static str, needed: Mode, actual: Mode },
     #[error("flight case {id} is not in {table}")]
     UnknownFlightCase { id: u32, table: String },
-    #[error("{0}")]
+    #[error(transparent)]
     Setpoint(#[from] SetpointError),
     #[error("E-stop is POST /api/estop")]
     EstopIsNotAMode,

@@ -112,7 +112,7 @@ pub struct StartOptions {
 
 #[derive(Debug, thiserror::Error)]
 pub enum StartError {
-    #[error("{0}")]
+    #[error(transparent)]
     Plan(#[from] plan::PlanError),
     #[error("commissioning failed; nothing was started:\n{0}")]
     Commission(Box<Report>),
@@ -120,7 +120,7 @@ pub enum StartError {
     GainsRefused(Box<Report>),
     #[error("stopped by a signal during commissioning; nothing was started:\n{0}")]
     Interrupted(Box<Report>),
-    #[error("{0}")]
+    #[error(transparent)]
     Table(#[from] super::flight_cases::TableError),
     #[error("enabling the drives: {0}")]
     Enable(ProcedureErrors),

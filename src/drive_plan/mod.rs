@@ -33,7 +33,7 @@ pub struct DrivePlan {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
-    #[error("{0}")]
+    #[error(transparent)]
     Gains(#[from] GainError),
     #[error("{0}")]
     OutOfRange(OutOfRange),

@@ -134,8 +134,8 @@ pub enum LimitError {
     BelowLow { index: ObjectIndex, name: String, value: Value, low: Value },
     #[error("{index} ({name}): {value} is above the high limit {high}")]
     AboveHigh { index: ObjectIndex, name: String, value: Value, high: Value },
-    #[error("{index} ({name}): {source}")]
-    Type { index: ObjectIndex, name: String, source: ValueError },
+    #[error("{index} ({name}): {cause}")]
+    Type { index: ObjectIndex, name: String, cause: ValueError },
 }
 
 impl Entry {
@@ -143,10 +143,10 @@ impl Entry {
     /// A limit relative to the node id is checked on `node`; with no node (an EDS
     /// default, a value for no drive in particular) only the literal limits are.
     pub fn check(&self, value: &Value, node: Option<u8>) -> Result<(), LimitError> {
-        value.to_bytes(self.data_type).map_err(|source| LimitError::Type {
+        value.to_bytes(self.data_type).map_err(|cause| LimitError::Type {
             index: self.index,
             name: self.name.clone(),
-            source,
+            cause,
         })?;
         let resolve = |limit: &Option<ValueExpr>| -> Result<Option<Value>, LimitError> {
             match (limit, node) {
@@ -154,7 +154,7 @@ impl Entry {
                 (Some(e), _) => e
                     .resolve(self.data_type, node.unwrap_or(0))
                     .map(Some)
-                    .map_err(|source| LimitError::Type { index: self.index, name: self.name.clone(), source }),
+                    .map_err(|cause| LimitError::Type { index: self.index, name: self.name.clone(), cause }),
             }
         };
         let (low, high) = (resolve(&self.low)?, resolve(&self.high)?);

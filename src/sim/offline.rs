@@ -87,7 +87,7 @@ pub enum GainSource {
 /// Why an offline run cannot start.
 #[derive(Debug, thiserror::Error)]
 pub enum OfflineError {
-    #[error("{0}")]
+    #[error(transparent)]
     Gains(#[from] GainError),
     #[error(
         "a drive would not accept these gains, so it cannot be simulated as one (use --si-gains to run the SI values):\n{0}"
