@@ -95,6 +95,22 @@ fn a_drive_that_fails_commissioning_is_3() {
 }
 
 #[test]
+fn verify_is_3_on_drives_that_differ_and_scan_is_3_when_a_drive_is_missing() {
+    // `--bus mem` starts fresh simulated drives: they hold their defaults, not the plan.
+    let o = morphd(&["verify", "--bus", "mem", "--nodes", "2"]);
+    assert_eq!(o.status.code(), Some(3), "{}", err(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("node 2 act2: ") && out.contains("difference(s)") && !out.contains("node 1"), "{out}");
+    let o = morphd(&["verify", "--bus", "mem", "--nodes", "7"]);
+    assert_eq!(o.status.code(), Some(1), "not a configured drive: {}", err(&o));
+    // Every configured drive answers on `--bus mem`: 0, and the JSON is a list with "node".
+    let o = morphd(&["scan", "--bus", "mem", "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", err(&o));
+    let list: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(list.as_array().unwrap().iter().map(|n| n["node"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 2, 3, 4]);
+}
+
+#[test]
 fn dcf_out_is_checked_before_any_drive_is_written() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("a-file");

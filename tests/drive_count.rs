@@ -71,7 +71,13 @@ async fn the_supervisor_takes_setpoints_of_the_configured_length() {
             h,
             Arc::new(config),
             od,
-            StartOptions { commission: true, record: None, stop: None, wait_for_reset: false },
+            StartOptions {
+                commission: true,
+                record: None,
+                stop: None,
+                wait_for_reset: false,
+                accept_unverified: false,
+            },
         )
         .await
         .unwrap();

@@ -46,7 +46,7 @@ async fn rig_with(config: Config, record: Option<std::path::PathBuf>) -> Rig {
         h.clone(),
         Arc::new(config),
         od,
-        StartOptions { commission: true, record, stop: None, wait_for_reset: false },
+        StartOptions { commission: true, record, stop: None, wait_for_reset: false, accept_unverified: false },
     )
     .await
     .unwrap();

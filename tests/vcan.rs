@@ -227,7 +227,11 @@ fn flight_case_end_to_end_then_a_killed_sim_is_detected_and_the_run_replays() {
     // stop (30 periods in the lane, 3 s), or the handshake of a trim set-point in flight
     // stall (2 s in the lane), whichever comes first, and quick-stops.
     drop(sim);
-    let s = wait_json(&addr, 30, |s| s["mode"] == "estop");
+    // The first drive's fault stands the E-stop; the others' come within a heartbeat
+    // period or a feedback check of it: wait for every drive's.
+    let s = wait_json(&addr, 30, |s| {
+        s["mode"] == "estop" && s["drives"].as_array().unwrap().iter().all(|d| d["fault"].is_string())
+    });
     assert!(
         s["drives"].as_array().unwrap().iter().all(|d| d["fault"]
             .as_str()

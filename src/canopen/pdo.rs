@@ -162,6 +162,21 @@ impl Transmission {
     }
 }
 
+/// Bit 31 of a PDO COB-ID (sub-index 1): the PDO is not valid (CiA 301).
+pub const COB_ID_INVALID: u32 = 0x8000_0000;
+/// Bit 30: no RTR allowed on this PDO. maxon's EPOS2 TPDOs have it by default (its EDS:
+/// 0x40000180 + node), so morphd writes a TPDO's COB-ID with it.
+pub const COB_ID_NO_RTR: u32 = 0x4000_0000;
+/// The bits of a COB-ID a plan is about: valid (bit 31) and the 11-bit identifier. Bit 30
+/// is the drive's to keep (a drive may hold it fixed), bit 29 (29-bit frames) is refused.
+pub const COB_ID_PLANNED_BITS: u32 = 0x8000_07FF;
+
+/// Whether a COB-ID read from a drive is the planned one (`COB_ID_PLANNED_BITS`).
+pub fn same_cob_id(read: u64, planned: u64) -> bool {
+    let mask = u64::from(COB_ID_PLANNED_BITS);
+    read & mask == planned & mask
+}
+
 /// The sub-index of a mapping parameter that holds entry `i` (from 0): `i + 1`. A PDO
 /// maps at most 64 bits of sized types, so at most 8 entries (`PdoMap::from_od`).
 pub fn mapping_sub(i: usize) -> u8 {
@@ -195,6 +210,13 @@ impl PdoConfig {
         base + u16::from(self.number - 1)
     }
 
+    /// Sub-index 1 once the PDO is valid: the identifier, and for a TPDO bit 30 (no RTR)
+    /// as maxon's default has it.
+    pub fn cob_id_value(&self) -> u32 {
+        let id = u32::from(self.cob_id.raw());
+        if self.direction == Direction::Tpdo { id | COB_ID_NO_RTR } else { id }
+    }
+
     pub fn mapping_index(&self) -> u16 {
         let base = if self.direction == Direction::Rpdo { o::RPDO_MAPPING } else { o::TPDO_MAPPING };
         base + u16::from(self.number - 1)
@@ -210,10 +232,10 @@ impl PdoConfig {
         }
         let comm = self.communication_index();
         let map = self.mapping_index();
-        let cob = u64::from(self.cob_id.raw());
+        let cob = u64::from(self.cob_id_value());
         let u32v = |v: u64| (Value::Unsigned(v), DataType::Unsigned32);
         let mut w = Vec::new();
-        let (v, t) = u32v(cob | 0x8000_0000);
+        let (v, t) = u32v(cob | u64::from(COB_ID_INVALID));
         w.push((ObjectIndex::new(comm, 1), v, t));
         w.push((
             ObjectIndex::new(comm, 2),
@@ -232,6 +254,22 @@ impl PdoConfig {
         let (v, t) = u32v(cob);
         w.push((ObjectIndex::new(comm, 1), v, t));
         Ok(w)
+    }
+
+    /// The PDO as it ends up, entry by entry: COB-ID, transmission type, count, mapping.
+    /// What commissioning verifies and `verify` compares (a COB-ID by `same_cob_id`).
+    pub fn final_values(&self) -> Vec<(ObjectIndex, Value)> {
+        let comm = self.communication_index();
+        let map = self.mapping_index();
+        let mut v = vec![
+            (ObjectIndex::new(comm, 1), Value::Unsigned(u64::from(self.cob_id_value()))),
+            (ObjectIndex::new(comm, 2), Value::Unsigned(u64::from(self.transmission.to_byte()))),
+            (ObjectIndex::new(map, 0), Value::Unsigned(self.map.entries.len() as u64)),
+        ];
+        for (i, m) in self.map.entries.iter().enumerate() {
+            v.push((ObjectIndex::new(map, mapping_sub(i)), Value::Unsigned(u64::from(m.mapping_value()))));
+        }
+        v
     }
 
     /// A frame of this PDO carrying `values`.

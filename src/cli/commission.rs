@@ -61,6 +61,21 @@ pub fn check_output_dir(option: &str, dir: &std::path::Path) -> anyhow::Result<(
     Ok(())
 }
 
+/// Every node of `nodes` is a configured drive's.
+pub fn check_nodes(
+    option: &str,
+    nodes: &[crate::canopen::NodeId],
+    config: &crate::config::Config,
+) -> anyhow::Result<()> {
+    for n in nodes {
+        if !config.drives.iter().any(|d| d.node_id == *n) {
+            let known: Vec<String> = config.drives.iter().map(|d| d.node_id.to_string()).collect();
+            anyhow::bail!("{option} {n}: no configured drive has node id {n}; the drives are {}", known.join(","));
+        }
+    }
+    Ok(())
+}
+
 pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
     let config = args.config.load()?;
     let od = load_od(&config)?;
@@ -80,12 +95,7 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<ExitCode> {
             accept_unchecked_gains: args.accept_unchecked_gains,
             stop: Some(stop),
         };
-        for n in &args.nodes {
-            if !config.drives.iter().any(|d| d.node_id == *n) {
-                let known: Vec<String> = config.drives.iter().map(|d| d.node_id.to_string()).collect();
-                anyhow::bail!("--nodes {n}: no configured drive has node id {n}; the drives are {}", known.join(","));
-            }
-        }
+        check_nodes("--nodes", &args.nodes, &config)?;
         let report = commission(&h, &config, &od, &opts, &args.nodes).await?;
         if args.json {
             println!("{}", serde_json::to_string_pretty(&report)?);

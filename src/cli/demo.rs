@@ -55,7 +55,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<ExitCode> {
         super::realtime::apply(config.supervision.realtime)?;
         say!("morphd demo: {} simulated EPOS2 drives on an in-process bus (no CAN hardware needed)", config.drives.len());
         let (h, _driver) = crate::bus::spawn_precise(opened.port, sdo_config(&config));
-        let sup = supervisor::start(h, Arc::clone(&config), od, StartOptions { commission: true, record: args.record.clone(), stop: None, wait_for_reset: false }).await?;
+        let sup = supervisor::start(h, Arc::clone(&config), od, StartOptions { commission: true, record: args.record.clone(), stop: None, wait_for_reset: false, accept_unverified: false }).await?;
         say!("commissioned and enabled; pushing flight case {}", args.case);
         sup.request(Request::Mode(Mode::FlightCase)).await?;
         sup.request(Request::FlightCase(args.case)).await?;

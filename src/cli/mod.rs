@@ -34,10 +34,12 @@ pub mod od;
 pub mod realtime;
 pub mod report;
 pub mod run;
+pub mod scan;
 pub mod sdo;
 pub mod signals;
 pub mod sim;
 pub mod simulate;
+pub mod verify;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -76,6 +78,12 @@ pub enum Command {
     Run(run::RunArgs),
     /// Commission the drives: identity, parameters, gains, PDOs; verify; store; DCF.
     Commission(commission::CommissionArgs),
+    /// What is on the bus, read-only: every node that answers or sends a heartbeat, its
+    /// identity, NMT state and error history, marked against the configuration.
+    Scan(scan::ScanArgs),
+    /// Compare the drives with the commissioning plan, writing nothing: each difference
+    /// with the drive's and the planned value (gains in SI too); exit 3 if any.
+    Verify(verify::VerifyArgs),
     /// Read or write one object of one drive over SDO.
     Sdo(sdo::SdoArgs),
     /// Send an NMT command to one node or to all.
@@ -137,6 +145,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Demo(args) => demo::run(&args),
         Command::Run(args) => run::run(&args),
         Command::Commission(args) => commission::run(&args),
+        Command::Scan(args) => scan::run(&args),
+        Command::Verify(args) => verify::run(&args),
         Command::Sdo(args) => sdo::run(&args),
         Command::Nmt(args) => nmt::run(&args),
         Command::Monitor(args) => monitor::run(&args),

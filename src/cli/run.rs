@@ -107,9 +107,16 @@ pub struct RunArgs {
     /// Record all bus traffic (candump log) and feedback/setpoints (CSV) into this folder.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
-    /// Do not commission first (the drives were commissioned and stored before).
+    /// Do not commission first (the drives were commissioned and stored before): verify
+    /// them against the plan instead (reads only). A drive that differs, or cannot be
+    /// read, is not enabled: the run starts in E-stop naming its objects, and the reset
+    /// commissions it.
     #[arg(long)]
     pub no_commission: bool,
+    /// With --no-commission: enable drives that differ from the plan all the same (the
+    /// expert's override; each difference is logged at WARN and in the events).
+    #[arg(long, requires = "no_commission")]
+    pub accept_unverified: bool,
     /// Commission, but do not enable the drives: start in E-stop and wait for POST
     /// /api/reset (for a service manager: a restart never restarts into motion).
     #[arg(long)]
@@ -215,6 +222,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             record: args.record.clone(),
             stop: Some(Arc::clone(&signals.flag)),
             wait_for_reset: args.wait_for_reset,
+            accept_unverified: args.accept_unverified,
         };
         // The exit code follows the cause (cli::exit::code_of): interrupted 4, a gain
         // refusal 5, a drive that failed 3.

@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use super::plan::{DrivePlan, plan};
+use super::plan::{DrivePlan, holds, plan};
 use crate::bus::{BusHandle, RequestError};
 use crate::canopen::nmt::NmtCommand;
-use crate::canopen::pdo::{PdoConfig, mapping_sub};
+use crate::canopen::pdo::PdoConfig;
 use crate::canopen::sdo::AbortCode;
 use crate::canopen::{NodeId, ObjectIndex};
 use crate::cia402::State;
@@ -46,10 +46,6 @@ struct DriveJob<'a> {
     /// The first drive's: where it tells the others how long its first SDO round trip
     /// took (see `commission`, the stagger).
     first_round_trip: Option<tokio::sync::watch::Sender<Option<std::time::Duration>>>,
-}
-
-fn same(a: &Value, b: &Value) -> bool {
-    a == b || a.numeric_cmp(b) == Some(std::cmp::Ordering::Equal)
 }
 
 impl DriveJob<'_> {
@@ -157,7 +153,7 @@ impl DriveJob<'_> {
                 return Err(self.failed(Step::Read, Some(at), None, Some(&e), format!("reading {at} ({what}): {e}")));
             }
         };
-        if same(&current, v) {
+        if holds(at, &current, v) {
             self.report.unchanged += 1;
             return Ok(());
         }
@@ -174,27 +170,12 @@ impl DriveJob<'_> {
         Ok(())
     }
 
-    /// The PDO as it should end up, entry by entry (COB-ID, type, count, mapping).
-    fn pdo_final(pdo: &PdoConfig) -> Vec<(ObjectIndex, Value)> {
-        let comm = pdo.communication_index();
-        let map = pdo.mapping_index();
-        let mut v = vec![
-            (ObjectIndex::new(comm, 1), Value::Unsigned(u64::from(pdo.cob_id.raw()))),
-            (ObjectIndex::new(comm, 2), Value::Unsigned(u64::from(pdo.transmission.to_byte()))),
-            (ObjectIndex::new(map, 0), Value::Unsigned(pdo.map.entries.len() as u64)),
-        ];
-        for (i, m) in pdo.map.entries.iter().enumerate() {
-            v.push((ObjectIndex::new(map, mapping_sub(i)), Value::Unsigned(u64::from(m.mapping_value()))));
-        }
-        v
-    }
-
     async fn pdo(&mut self, pdo: &PdoConfig) -> Result<(), CommissionError> {
-        let want = Self::pdo_final(pdo);
+        let want = pdo.final_values();
         let mut differs = false;
         for (at, v) in &want {
             match self.read(*at).await {
-                Ok(got) => differs |= !same(&got, v),
+                Ok(got) => differs |= !holds(*at, &got, v),
                 Err(e) => return Err(self.failed(Step::Read, Some(*at), None, Some(&e), format!("reading {at}: {e}"))),
             }
         }
@@ -228,7 +209,7 @@ impl DriveJob<'_> {
                     ));
                 }
             };
-            if !same(&got, v) {
+            if !holds(*at, &got, v) {
                 let m = format!("read-back of {at}: the drive holds {got}, {v} was written");
                 return Err(self.failed(Step::ReadBack, Some(*at), Some(v), None, m));
             }
@@ -287,8 +268,8 @@ impl DriveJob<'_> {
                 )));
             }
         };
-        if !same(&vendor, &Value::Unsigned(u64::from(id.vendor_id)))
-            || !same(&product, &Value::Unsigned(u64::from(id.product_code)))
+        if !holds(objects::VENDOR_ID, &vendor, &Value::Unsigned(u64::from(id.vendor_id)))
+            || !holds(objects::PRODUCT_CODE, &product, &Value::Unsigned(u64::from(id.product_code)))
         {
             return Err(Outcome::WrongIdentity(format!(
                 "vendor 0x{:08X}, product 0x{:08X}; the configuration expects vendor 0x{:08X}, product 0x{:08X}: nothing was written",
@@ -330,7 +311,7 @@ impl DriveJob<'_> {
         }
         let mut expected: Vec<(ObjectIndex, Value)> = p.params.iter().map(|x| (x.object, x.value.clone())).collect();
         for pdo in &p.pdos {
-            expected.extend(Self::pdo_final(pdo));
+            expected.extend(pdo.final_values());
         }
         self.verify(&expected).await.map_err(Outcome::Failed)?;
         if opts.store {

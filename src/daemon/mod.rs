@@ -32,3 +32,5 @@ pub mod request;
 pub mod setpoints;
 pub mod status;
 pub mod supervisor;
+pub mod verification;
+pub mod verify;

@@ -108,6 +108,9 @@ pub struct StartOptions {
     /// Do not enable the drives: start in E-stop and wait for the operator's reset (a
     /// service manager's restart must never restart into motion).
     pub wait_for_reset: bool,
+    /// Without commissioning (`commission` false), enable drives that differ from the
+    /// plan or cannot be verified (`run --accept-unverified`; logged, in the events).
+    pub accept_unverified: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -256,6 +259,8 @@ pub async fn start(
             return Err(StartError::Commission(Box::new(report)));
         }
     }
+    // Not commissioned here: verified, so nothing is enabled that differs from the plan.
+    let verification = if opts.commission { None } else { Some(super::verify::verify(&h, &config, &od, &[]).await?) };
     let events = h.subscribe().map_err(|_| StartError::Bus)?;
     let rule = HeartbeatRule {
         period: config.network.heartbeat_period,
@@ -279,11 +284,24 @@ pub async fn start(
         // From now on the drives watch it (0x1016): if this host dies, they stop.
         h.start_heartbeat(config.network.master_node_id, period).map_err(|_| StartError::Bus)?;
     }
-    let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
-    start_nodes(&h, &config, &nodes, !opts.wait_for_reset).await.map_err(StartError::Enable)?;
+    let unverified: Vec<&super::verify::DriveVerification> = match &verification {
+        Some(v) if !opts.accept_unverified => v.drives.iter().filter(|d| !d.matches()).collect(),
+        _ => Vec::new(),
+    };
+    // An unverified drive is not even NMT-started (its PDOs may not be ours); the others
+    // run their feedback, and no drive is enabled while one is unverified.
+    let nodes: Vec<NodeId> =
+        config.drives.iter().map(|d| d.node_id).filter(|n| !unverified.iter().any(|u| u.node == *n)).collect();
+    let enable = !opts.wait_for_reset && unverified.is_empty();
+    start_nodes(&h, &config, &nodes, enable).await.map_err(StartError::Enable)?;
     h.start_sync(config.network.sync_period).map_err(|_| StartError::Bus)?;
     core.supervision_started(now());
-    if opts.wait_for_reset {
+    if let Some(v) = &verification {
+        core.verified(v, opts.accept_unverified);
+    }
+    if !unverified.is_empty() {
+        // `Core::verified` stood the E-stop with the differences as its cause.
+    } else if opts.wait_for_reset {
         core.wait_for_reset();
     } else {
         core.note(Event::info(Kind::Service, "supervision started: drives in operation enabled, SYNC running"));

@@ -85,6 +85,22 @@ pub fn setpoint_object(strategy: Strategy) -> ObjectIndex {
     }
 }
 
+/// Whether a drive holding `got` at `at` holds what the plan has there: numerically
+/// equal (an Unsigned8 read back equals the Integer it was planned as), and for a PDO's
+/// COB-ID (sub-index 1 of 0x1400..=0x1403, 0x1800..=0x1803) equal in the bits the plan
+/// is about (`pdo::same_cob_id`: a drive may keep bit 30).
+pub fn holds(at: ObjectIndex, got: &Value, planned: &Value) -> bool {
+    let pdo_comm = |base: u16| (base..base + 4).contains(&at.index);
+    if at.sub == o::PDO_COB_ID
+        && (pdo_comm(o::RPDO_COMMUNICATION) || pdo_comm(o::TPDO_COMMUNICATION))
+        && let (Some(g), Some(p)) = (got.as_i128(), planned.as_i128())
+        && let (Ok(g), Ok(p)) = (u64::try_from(g), u64::try_from(p))
+    {
+        return crate::canopen::pdo::same_cob_id(g, p);
+    }
+    got == planned || got.numeric_cmp(planned) == Some(std::cmp::Ordering::Equal)
+}
+
 /// The mode of operation a strategy runs the drives in: profile position (1), or velocity
 /// mode (-2) for the host's loop. Velocity mode and not profile velocity: its setting
 /// value goes to the speed PI at once, with no profile generator between the host's P

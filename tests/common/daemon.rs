@@ -15,6 +15,7 @@ pub async fn daemon() -> SupervisorHandle {
     let nodes: Vec<NodeId> = config.drives.iter().map(|d| d.node_id).collect();
     let (_sims, _t) = morphd::sim::runner::spawn(BusPort::Memory(bus.port()), &config, Arc::clone(&od), &nodes);
     let (h, _d) = bus::spawn(BusPort::Memory(bus.port()), SdoConfig::default());
-    let opts = StartOptions { commission: true, record: None, stop: None, wait_for_reset: false };
+    let opts =
+        StartOptions { commission: true, record: None, stop: None, wait_for_reset: false, accept_unverified: false };
     supervisor::start(h, Arc::new(config), od, opts).await.unwrap()
 }

@@ -49,14 +49,14 @@ fn configuration_follows_the_cia_301_procedure() {
     };
     let w: Vec<(String, Value)> = cfg.writes().unwrap().into_iter().map(|(o, v, _)| (o.to_string(), v)).collect();
     let expect = [
-        ("0x1800:01", 0x8000_0182u64),
+        ("0x1800:01", 0xC000_0182u64),
         ("0x1800:02", 1),
         ("0x1A00:00", 0),
         ("0x1A00:01", 0x6041_0010),
         ("0x1A00:02", 0x6064_0020),
         ("0x1A00:03", 0x207C_0110),
         ("0x1A00:00", 3),
-        ("0x1800:01", 0x182),
+        ("0x1800:01", 0x4000_0182),
     ];
     let expect: Vec<(String, Value)> = expect.iter().map(|(o, v)| (o.to_string(), Value::Unsigned(*v))).collect();
     assert_eq!(w, expect);
@@ -64,4 +64,10 @@ fn configuration_follows_the_cia_301_procedure() {
     assert!(matches!(rpdo.writes(), Err(PdoError::Number(5))));
     let f = cfg.frame(&[Value::Unsigned(1), Value::Signed(2), Value::Signed(3)]).unwrap();
     assert_eq!(f.raw_id(), 0x182);
+    // An RPDO's COB-ID is the identifier alone; a TPDO's keeps maxon's bit 30 (no RTR).
+    let rpdo1 = PdoConfig { direction: Direction::Rpdo, cob_id: CobId::new(0x202).unwrap(), ..cfg };
+    assert_eq!(rpdo1.cob_id_value(), 0x202);
+    assert!(same_cob_id(0x4000_0182, 0x182) && same_cob_id(0x182, 0x4000_0182), "bit 30 is the drive's");
+    assert!(!same_cob_id(0x8000_0182, 0x182), "the valid bit counts");
+    assert!(!same_cob_id(0x183, 0x182), "the identifier counts");
 }

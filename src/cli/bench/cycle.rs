@@ -222,7 +222,7 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
             .context("starting the simulated drives' thread")?;
         crate::cli::realtime::apply(config.supervision.realtime)?;
         let (h, _d) = bus::spawn_precise(BusPort::Memory(membus.port()), sdo_config(&config));
-        let opts = StartOptions { commission: true, record: None, stop: None, wait_for_reset: false };
+        let opts = StartOptions { commission: true, record: None, stop: None, wait_for_reset: false, accept_unverified: false };
         let driver = h.clone();
         let sup = supervisor::start(h, Arc::clone(&config), od, opts).await.context("starting supervision")?;
         if host {

@@ -31,6 +31,7 @@ mod slot;
 mod stop;
 mod tick;
 pub mod trim;
+mod verified;
 pub mod watch;
 
 pub use super::failure::JobFailure;
