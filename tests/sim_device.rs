@@ -205,6 +205,21 @@ async fn tpdo_remapping_and_sync_tpdos() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn the_statusword_has_maxons_bits_8_and_9_and_6502_lists_the_modes() {
+    let r = rig();
+    let h = &r.h;
+    let sw = || u(h, o(0x6041, 0), DataType::Unsigned16);
+    // Bits 8 (current offset measured), 9 (remote), 15 (referenced) and the state bits.
+    let bits = |w: u64| w & 0x836F;
+    assert_eq!(bits(sw().await), 0x0140, "switch on disabled, offset measured, pre-operational: no bit 9");
+    h.nmt(morphd::canopen::nmt::NmtCommand::Start, Some(N)).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    assert_eq!(bits(sw().await), 0x0340, "NMT operational: bit 9, remote; not homed: no bit 15");
+    // Profile position (bit 0) and homing (bit 5), as python-canopen's op_mode checks.
+    assert_eq!(u(h, o(0x6502, 0), DataType::Unsigned32).await & 0x21, 0x21);
+}
+
+#[tokio::test(start_paused = true)]
 async fn cia402_transitions_fault_and_fault_reset() {
     let r = rig();
     let h = &r.h;
@@ -241,8 +256,13 @@ async fn cia402_transitions_fault_and_fault_reset() {
     let emcys: Vec<_> = std::iter::from_fn(|| events.try_recv().ok())
         .filter_map(|e| if let MasterEvent::Emcy(e) = e { Some(e) } else { None })
         .collect();
-    assert_eq!(emcys.len(), 1);
+    // The fault, then the reset said as an EPOS2 says it: EMCY 0x0000, error register 0.
+    assert_eq!(emcys.len(), 2, "{emcys:?}");
     assert_eq!((emcys[0].code, emcys[0].manufacturer), (0x8611, [1, 2, 3, 4, 5]));
+    assert_eq!((emcys[1].code, emcys[1].register), (0x0000, 0));
+    assert!(emcys[1].is_reset());
+    assert_eq!(u(h, o(0x1001, 0), DataType::Unsigned8).await, 0);
+    assert_eq!(u(h, o(0x1003, 0), DataType::Unsigned8).await, 1, "the history keeps the fault");
     // Saving while the power stage is on is refused.
     controlword(h, 0x06).await;
     controlword(h, 0x0F).await;

@@ -719,3 +719,16 @@ async fn two_recordings_into_one_folder_never_overwrite_and_include_the_commissi
         }
     }
 }
+
+#[tokio::test(start_paused = true)]
+async fn the_error_history_is_read_at_the_start_and_after_an_emcy() {
+    let r = rig().await;
+    let s = wait_for(&r.sup, 2.0, |s| s.drives.iter().all(|d| d.error_history.is_some())).await;
+    assert!(s.drives.iter().all(|d| d.error_history.as_ref().is_some_and(Vec::is_empty)), "{}", brief(&s));
+    r.sims.inject(n(3), Fault::Emcy { code: 0x8611, manufacturer: [0; 5] });
+    let s = wait_for(&r.sup, 2.0, |s| {
+        s.drives[2].error_history.as_ref().is_some_and(|h| h.first().is_some_and(|e| e.starts_with("0x00008611 (")))
+    })
+    .await;
+    assert!(s.drives[2].fault.is_some(), "the EMCY is a fault too: {}", brief(&s));
+}

@@ -15,7 +15,13 @@ pub mod statusword {
     pub const QUICK_STOP: u16 = 1 << 5;
     pub const SWITCH_ON_DISABLED: u16 = 1 << 6;
     pub const WARNING: u16 = 1 << 7;
+    /// EPOS2: the current offset has been measured (at power-on, before anything else).
+    pub const OFFSET_CURRENT_MEASURED: u16 = 1 << 8;
+    /// Remote; on an EPOS2: the node is in NMT operational.
     pub const REMOTE: u16 = 1 << 9;
+    /// EPOS2: the position is referenced to a home position (a homing attained since
+    /// power-on).
+    pub const HOME_REFERENCED: u16 = 1 << 15;
     pub const TARGET_REACHED: u16 = 1 << 10;
     pub const INTERNAL_LIMIT: u16 = 1 << 11;
     // Bits 12 and 13 are operation-mode specific (CiA 402): one name per meaning.

@@ -51,6 +51,9 @@ pub struct DriveStatus {
     pub feedback_samples: u64,
     /// Seconds since this drive's last feedback TPDO (as of the status's time).
     pub feedback_age_s: Option<f64>,
+    /// Its error history (0x1003), newest first, as last read (at the start and after
+    /// each EMCY): `0xIIIICCCC (text)`; `None` before the first read.
+    pub error_history: Option<Vec<String>>,
 }
 
 /// What the supervisor counted since it started, for `/metrics`.

@@ -354,13 +354,35 @@ struct Shell {
     job: Option<JoinHandle<()>>,
     pending: Option<Reply>,
     job_tx: mpsc::UnboundedSender<Result<(), JobFailure>>,
-    /// SDO quick stops report here: the node and its statusword afterwards.
-    stop_tx: mpsc::UnboundedSender<(NodeId, Result<u16, ProcedureError>)>,
+    /// SDO quick stops and error-history reads report here.
+    stop_tx: mpsc::UnboundedSender<SdoDone>,
     published: broadcast::Sender<Arc<Status>>,
     history: Arc<Mutex<History>>,
     recording_failure_noted: bool,
     /// The power gate as last set in the bus driver (`Core::power_allowed`).
     gate_open: bool,
+}
+
+/// What an SDO task of the shell brings back to the core.
+enum SdoDone {
+    /// A quick stop by SDO: the statusword read after it.
+    Stop(NodeId, Result<u16, ProcedureError>),
+    /// The error history 0x1003, newest first.
+    History(NodeId, Result<Vec<u32>, ProcedureError>),
+}
+
+/// The error history 0x1003 of `node`: its count, then each entry, newest first.
+async fn read_error_history(h: BusHandle, node: NodeId) -> Result<Vec<u32>, ProcedureError> {
+    use crate::od::{DataType, objects};
+    let sdo = |error| ProcedureError::Sdo { node, error };
+    let at = |sub| crate::canopen::ObjectIndex::new(objects::ERROR_HISTORY, sub);
+    let count = h.read(node, at(0), DataType::Unsigned8).await.map_err(sdo)?.as_u16().unwrap_or(0);
+    let mut out = Vec::new();
+    for sub in 1..=u8::try_from(count.min(254)).expect("at most 254") {
+        let v = h.read(node, at(sub), DataType::Unsigned32).await.map_err(sdo)?;
+        out.push(v.as_i128().and_then(|v| u32::try_from(v).ok()).unwrap_or(0));
+    }
+    Ok(out)
 }
 
 /// The quick stop controlword by SDO, then the statusword: for a drive that may ignore
@@ -429,7 +451,15 @@ impl Shell {
                     for node in nodes {
                         let (h, tx) = (self.h.clone(), self.stop_tx.clone());
                         tokio::spawn(async move {
-                            let _ = tx.send((node, quick_stop_by_sdo(h, node).await));
+                            let _ = tx.send(SdoDone::Stop(node, quick_stop_by_sdo(h, node).await));
+                        });
+                    }
+                }
+                Action::ReadErrorHistory(nodes) => {
+                    for node in nodes {
+                        let (h, tx) = (self.h.clone(), self.stop_tx.clone());
+                        tokio::spawn(async move {
+                            let _ = tx.send(SdoDone::History(node, read_error_history(h, node).await));
                         });
                     }
                 }
@@ -518,7 +548,7 @@ impl Shell {
         mut shutdown: mpsc::UnboundedReceiver<oneshot::Sender<ShutdownReport>>,
         mut tap: Option<mpsc::UnboundedReceiver<Tapped>>,
         mut jobs: mpsc::UnboundedReceiver<Result<(), JobFailure>>,
-        mut stops: mpsc::UnboundedReceiver<(NodeId, Result<u16, ProcedureError>)>,
+        mut stops: mpsc::UnboundedReceiver<SdoDone>,
     ) {
         let mut requests_open = true;
         let mut publish = tokio::time::interval(history::PERIOD);
@@ -540,8 +570,11 @@ impl Shell {
                     Some((r, source, reply)) => self.request(r, source, reply).await,
                     None => requests_open = false,
                 },
-                Some((node, result)) = stops.recv() => {
-                    self.core.handle_sdo_stop(node, result);
+                Some(done) = stops.recv() => {
+                    match done {
+                        SdoDone::Stop(node, result) => self.core.handle_sdo_stop(node, result),
+                        SdoDone::History(node, result) => self.core.handle_error_history(node, result),
+                    }
                     self.drain().await;
                 }
                 Some(result) = jobs.recv() => {

@@ -14,8 +14,37 @@ fn value_text(v: &Value, t: DataType) -> String {
         (Value::Signed(x), _) => x.to_string(),
         (Value::Real(x), _) => x.to_string(),
         (Value::Text(s), _) => s.clone(),
+        (Value::Bytes(b), DataType::UnicodeString) if unicode_text(b).is_some() => unicode_text(b).expect("checked"),
         (Value::Bytes(b), _) => b.iter().map(|x| format!("{x:02X}")).collect(),
     }
+}
+
+/// UTF-16LE bytes as text, if they are (a UNICODE_STRING is written as its text, as it is read).
+fn unicode_text(b: &[u8]) -> Option<String> {
+    if !b.len().is_multiple_of(2) {
+        return None;
+    }
+    let units: Vec<u16> = b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect();
+    String::from_utf16(&units).ok().filter(|s| !s.contains('\n') && !s.contains('\r'))
+}
+
+/// A dummy entry made from `[DummyUsage]` (`DummyNNNN`): written back there, not as an
+/// object of its own.
+fn is_dummy(o: &super::dictionary::Object) -> bool {
+    o.kind == ObjectKind::DefType && o.name.eq_ignore_ascii_case(&format!("Dummy{:04X}", o.index))
+}
+
+/// The object lists of CiA 306: the three objects CiA 301 makes mandatory, the
+/// manufacturer segment 0x2000-0x5FFF, and the rest (data type definitions, communication
+/// and device profile). Dummy entries are in `[DummyUsage]`, in no list.
+fn object_lists(od: &ObjectDictionary) -> [(&'static str, Vec<u16>); 3] {
+    let ids = || od.objects.values().filter(|o| !is_dummy(o)).map(|o| o.index);
+    let mandatory = |i: u16| matches!(i, 0x1000 | 0x1001 | 0x1018);
+    [
+        ("MandatoryObjects", ids().filter(|&i| mandatory(i)).collect()),
+        ("OptionalObjects", ids().filter(|&i| !mandatory(i) && !(0x2000..0x6000).contains(&i)).collect()),
+        ("ManufacturerObjects", ids().filter(|&i| (0x2000..0x6000).contains(&i)).collect()),
+    ]
 }
 
 fn expr_text(e: &ValueExpr, t: DataType) -> String {
@@ -69,13 +98,22 @@ pub fn write(
     }
     let _ =
         writeln!(s, "\n[DeviceComissioning]\nNodeID={}\nNodeName={node_name}\nBaudrate={bitrate_kbit}\n", node.get());
-    let ids: Vec<u16> = od.objects.keys().copied().collect();
-    let _ = writeln!(s, "[OptionalObjects]\nSupportedObjects={}", ids.len());
-    for (i, id) in ids.iter().enumerate() {
-        let _ = writeln!(s, "{}=0x{id:04X}", i + 1);
+    let dummies: Vec<u16> = od.objects.values().filter(|o| is_dummy(o)).map(|o| o.index).collect();
+    if !dummies.is_empty() {
+        let _ = writeln!(s, "[DummyUsage]");
+        for d in &dummies {
+            let _ = writeln!(s, "Dummy{d:04X}=1");
+        }
+        s.push('\n');
     }
-    s.push('\n');
-    for o in od.objects.values() {
+    for (section, ids) in object_lists(od) {
+        let _ = writeln!(s, "[{section}]\nSupportedObjects={}", ids.len());
+        for (i, id) in ids.iter().enumerate() {
+            let _ = writeln!(s, "{}=0x{id:04X}", i + 1);
+        }
+        s.push('\n');
+    }
+    for o in od.objects.values().filter(|o| !is_dummy(o)) {
         let _ = writeln!(s, "[{:04X}]\nParameterName={}", o.index, o.name);
         match o.kind {
             ObjectKind::Var | ObjectKind::Domain | ObjectKind::DefType => {

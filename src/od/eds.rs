@@ -321,9 +321,11 @@ impl<'a> Reader<'a> {
         self.warn(section, section.line, format!("section not in CiA 306, skipped with its {n} key(s){hint}"));
     }
 
-    /// `[DummyUsage]`: `DummyNNNN=1` makes object NNNN (a data type, 0x0001..0x0007)
-    /// a dummy entry that PDO mappings may name to skip bytes (CiA 306); any other key
-    /// or value is an error, an object the file defines itself is kept as defined.
+    /// `[DummyUsage]`: `DummyNNNN=1` makes object NNNN (a data type of a fixed size,
+    /// 0x0001..0x0007 and, as lely writes them, 0x0010..0x001B) a dummy entry that PDO
+    /// mappings may name to skip bytes (CiA 306); a code that is no such type (0x0017)
+    /// is skipped with a warning; any other key or value is an error, an object the file
+    /// defines itself is kept as defined.
     fn dummy_usage(&self, objects: &mut BTreeMap<u16, Object>) -> Result<(), EdsError> {
         let Some(section) = self.ini.section("DummyUsage") else { return Ok(()) };
         for e in &section.entries {
@@ -332,7 +334,7 @@ impl<'a> Reader<'a> {
                 .get(..5)
                 .filter(|p| p.eq_ignore_ascii_case("Dummy"))
                 .and_then(|_| u16::from_str_radix(&e.key[5..], 16).ok())
-                .filter(|&i| e.key.len() == 9 && (1..=7).contains(&i));
+                .filter(|&i| e.key.len() == 9 && ((1..=7).contains(&i) || (0x10..=0x1B).contains(&i)));
             let Some(index) = index else {
                 return Err(self.err(section, Some(&e.key), EdsErrorKind::UnknownKey));
             };
@@ -350,7 +352,14 @@ impl<'a> Reader<'a> {
             if !used || objects.contains_key(&index) {
                 continue;
             }
-            let data_type = DataType::from_code(index).expect("0x0001..0x0007 are basic types");
+            let Some(data_type) = DataType::from_code(index).filter(|t| t.size().is_some()) else {
+                self.warn(
+                    section,
+                    e.line,
+                    format!("{}: 0x{index:04X} is no data type of a fixed size: no dummy entry", e.key),
+                );
+                continue;
+            };
             let entry = Entry {
                 index: ObjectIndex::new(index, 0),
                 name: e.key.clone(),

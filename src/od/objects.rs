@@ -38,6 +38,11 @@ pub const PDO_INHIBIT: u8 = 3;
 
 // CiA 402: the drive.
 pub const CONTROLWORD: ObjectIndex = at(0x6040, 0);
+/// Supported drive modes (bits: 0 profile position, 2 profile velocity, 5 homing, 6
+/// interpolated position; 16-20 maxon's position, velocity, current, master encoder and
+/// step/direction modes). ASSUMPTION: `od/epos2.eds` has 0x001F0065 from that list;
+/// maxon's EDS was not at hand to compare.
+pub const SUPPORTED_DRIVE_MODES: ObjectIndex = at(0x6502, 0);
 pub const STATUSWORD: ObjectIndex = at(0x6041, 0);
 pub const MODES_OF_OPERATION: ObjectIndex = at(0x6060, 0);
 pub const MODES_OF_OPERATION_DISPLAY: ObjectIndex = at(0x6061, 0);

@@ -97,6 +97,10 @@ pub struct Drive {
     cleared_on_reset: bool,
     /// Profile position set-points taken (bit 4 edges accepted), since power-on.
     pub set_points_taken: u64,
+    /// The node is in NMT operational (statusword bit 9, "remote", on an EPOS2).
+    pub remote: bool,
+    /// A homing attained since power-on (statusword bit 15 on an EPOS2).
+    referenced: bool,
 }
 
 impl Drive {
@@ -121,6 +125,8 @@ impl Drive {
             raised: Vec::new(),
             cleared_on_reset: true,
             set_points_taken: 0,
+            remote: false,
+            referenced: false,
         }
     }
 
@@ -190,6 +196,8 @@ impl Drive {
                 if t.number == 15 {
                     self.fault = None;
                     self.following_error = false;
+                    // An EPOS2 says the reset with EMCY 0x0000 (error reset / no error).
+                    self.raised.push(Raised { code: 0, manufacturer: [0; 5] });
                 }
             }
         }
@@ -224,6 +232,7 @@ impl Drive {
                     self.encoder_zero = self.axis.encoder_count() - home;
                     self.enter_operation();
                     self.homing = Homing::Attained;
+                    self.referenced = true;
                 } else {
                     // Only method 35 is simulated: there are no switches or index pulses.
                     self.homing = Homing::Error;
@@ -381,7 +390,15 @@ impl Drive {
     }
 
     fn statusword(&self, mode: i8, reached: bool) -> u16 {
-        let mut word = self.state.statusword_bits() | sw::REMOTE;
+        // ASSUMPTION: the current offset is measured at power-on, before the first SDO is
+        // served (maxon: bit 8 "offset current measured"; 0x0140 in switch on disabled).
+        let mut word = self.state.statusword_bits() | sw::OFFSET_CURRENT_MEASURED;
+        if self.remote {
+            word |= sw::REMOTE;
+        }
+        if self.referenced {
+            word |= sw::HOME_REFERENCED;
+        }
         if matches!(
             self.state,
             State::ReadyToSwitchOn | State::SwitchedOn | State::OperationEnabled | State::QuickStopActive

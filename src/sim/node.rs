@@ -193,6 +193,7 @@ impl SimNode {
             let cycle_end = self.next_cycle + Duration::from_millis(1);
             self.now = self.next_cycle;
             self.check_consumer();
+            self.drive.remote = self.nmt == NmtState::Operational;
             self.drive.cycle(&mut self.store);
             self.announce_faults();
             self.sample_inputs();

@@ -166,7 +166,9 @@ impl DataType {
         let t = text.trim();
         match self {
             DataType::VisibleString => Ok(Value::Text(t.to_string())),
-            DataType::OctetString | DataType::Domain | DataType::UnicodeString => parse_hex_bytes(t).map(Value::Bytes),
+            DataType::OctetString | DataType::Domain => parse_hex_bytes(t).map(Value::Bytes),
+            // Text, as python-canopen and lely read and write it; kept as its UTF-16LE bytes.
+            DataType::UnicodeString => Ok(Value::Bytes(t.encode_utf16().flat_map(u16::to_le_bytes).collect())),
             DataType::TimeOfDay | DataType::TimeDifference => {
                 let b = parse_hex_bytes(t)?;
                 if b.len() != 6 {

@@ -372,6 +372,17 @@ impl World {
                         ));
                     }
                 }
+                Action::ReadErrorHistory(nodes) => {
+                    // Not under test here: answered from the simulated drive's own store
+                    // (the supervisor reads it over SDO; tests/supervisor.rs checks that).
+                    for n in nodes {
+                        let Some(sim) = self.sims.iter().find(|s| s.node() == n) else { continue };
+                        let at = |sub| morphd::canopen::ObjectIndex::new(objects::ERROR_HISTORY, sub);
+                        let count = sim.store().unsigned(at(0)).min(254) as u8;
+                        let list = (1..=count).map(|k| sim.store().unsigned(at(k)) as u32).collect();
+                        self.core.handle_error_history(n, Ok(list));
+                    }
+                }
                 Action::RecordFeedback { .. } | Action::RecordSetpoint { .. } | Action::RecordEvent(_) => {}
             }
         }

@@ -44,6 +44,7 @@ impl Core {
             if e.is_reset() {
                 return self.note(Event::info(Kind::Drive, e.to_string()).node(e.node).code(0));
             }
+            self.read_error_history(&[e.node]);
             return self.fault_coded(e.node, e.what(), Some(u32::from(e.code)));
         }
         // A repeat: the first one's fault stands; counted, and told now and then.

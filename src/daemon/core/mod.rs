@@ -17,6 +17,7 @@
 mod admission;
 pub mod budget;
 mod emcy;
+mod error_history;
 mod foreign;
 pub mod handshake;
 mod host;
@@ -72,6 +73,9 @@ pub enum Action {
     /// outside NMT operational, or not seen stopping), then read its statusword; the
     /// result comes back through `handle_sdo_stop`.
     QuickStopBySdo(Vec<NodeId>),
+    /// Read the error history 0x1003 of these drives (at the start, after an EMCY); the
+    /// result comes back through `handle_error_history`.
+    ReadErrorHistory(Vec<NodeId>),
     RecordFeedback {
         t_s: f64,
         feedback: Feedback,
@@ -229,6 +233,8 @@ impl Core {
     pub fn supervision_started(&mut self, now: Instant) {
         self.watch.restart(now);
         self.next_tick = now + TICK;
+        let all = self.all_nodes();
+        self.read_error_history(&all);
     }
 
     /// Started without enabling the drives (`run --wait-for-reset`): E-stop until the

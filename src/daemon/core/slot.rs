@@ -50,6 +50,16 @@ pub(super) struct DriveSlot {
     pub(super) armed_nmt: bool,
     /// Seen in operation enabled since supervision (re)started: likewise.
     pub(super) armed_402: bool,
+    /// Its error history 0x1003 as last read, newest first (`None` before the first read).
+    pub(super) error_history: Option<Vec<u32>>,
+    /// A read of 0x1003 is under way.
+    pub(super) history_reading: bool,
+}
+
+/// An entry of 0x1003 as the status shows it: `0xIIIICCCC (text of the code)`.
+pub(super) fn describe_history_entry(e: u32) -> String {
+    let code = u16::try_from(e & 0xFFFF).expect("16 bits");
+    format!("0x{e:08X} ({})", crate::canopen::emcy::describe_epos2(code))
 }
 
 impl DriveSlot {
@@ -75,6 +85,8 @@ impl DriveSlot {
             verify_reference: None,
             armed_nmt: false,
             armed_402: false,
+            error_history: None,
+            history_reading: false,
         }
     }
 
@@ -97,6 +109,7 @@ impl DriveSlot {
             stop_unconfirmed: self.stop_unconfirmed,
             feedback_samples: self.feedback_samples,
             feedback_age_s,
+            error_history: self.error_history.as_ref().map(|h| h.iter().map(|&e| describe_history_entry(e)).collect()),
         }
     }
 

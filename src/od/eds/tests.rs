@@ -341,3 +341,53 @@ fn limits_relative_to_the_node_id_are_read_and_checked_on_the_node() {
     let back = parse(&text, "n5.dcf").unwrap();
     assert_eq!(back.entry(ObjectIndex::new(0x2000, 0)).unwrap().high, e.high);
 }
+
+/// The shapes of lely's `tools/coctl.dcf` and `tools/co-sdev.dcf` (written from their
+/// constructs, no vendor file needed): dummies of every fixed-size type lely lists, the
+/// three object lists, a UNICODE_STRING with a text default; and our own DCF of it reads
+/// back with the same objects, entries and lists.
+#[test]
+fn lelys_dummy_usage_object_lists_and_a_unicode_text_default_load_and_round_trip() {
+    let mut dummies = String::from("[DummyUsage]\n");
+    for code in [1, 2, 3, 4, 5, 6, 7, 0x10, 0x12, 0x13, 0x14, 0x15, 0x16, 0x18, 0x19, 0x1A, 0x1B] {
+        dummies += &format!("Dummy{code:04X}=1\n");
+    }
+    // 0x0017 is no data type: skipped with a warning, not refused.
+    dummies += "Dummy0017=1\n";
+    let text = format!(
+        "{dummies}\
+         [MandatoryObjects]\nSupportedObjects=2\n1=0x1000\n2=0x1001\n\
+         [OptionalObjects]\nSupportedObjects=1\n1=0x1008\n\
+         [ManufacturerObjects]\nSupportedObjects=1\n1=0x2000\n\
+         [1000]\nParameterName=Device type\nObjectType=0x7\nDataType=0x0007\nAccessType=ro\nDefaultValue=0x00000000\n\
+         [1001]\nParameterName=Error register\nObjectType=0x7\nDataType=0x0005\nAccessType=ro\n\
+         [1008]\nParameterName=Manufacturer device name\nObjectType=0x7\nDataType=0x0009\nAccessType=const\nDefaultValue=lely\n\
+         [2000]\nParameterName=Unicode name\nObjectType=0x7\nDataType=0x000B\nAccessType=rw\nDefaultValue=lely-ü\n"
+    );
+    let l = loaded(&text);
+    for code in [0x10, 0x12, 0x16, 0x18, 0x1B] {
+        let e = l.od.entry(ObjectIndex::new(code, 0)).unwrap_or_else(|| panic!("Dummy{code:04X}"));
+        assert_eq!(e.data_type.code(), code);
+    }
+    assert!(l.od.object(0x0017).is_none());
+    assert_eq!(l.warnings.len(), 1, "{:?}", l.warnings);
+    assert!(l.warnings[0].message.contains("Dummy0017"), "{:?}", l.warnings);
+    let u = l.od.entry(ObjectIndex::new(0x2000, 0)).unwrap();
+    let utf16: Vec<u8> = "lely-ü".encode_utf16().flat_map(u16::to_le_bytes).collect();
+    assert_eq!(u.default.as_ref().unwrap().value, Value::Bytes(utf16), "a text default, as UTF-16LE");
+    // Our DCF of it: mandatory objects under [MandatoryObjects], the manufacturer's under
+    // theirs, the UNICODE_STRING as its text; read back the same.
+    let values = BTreeMap::from([(ObjectIndex::new(0x2000, 0), u.default.as_ref().unwrap().value.clone())]);
+    let dcf = crate::od::dcf::write(&l.od, crate::wire::NodeId::new(5).unwrap(), "n5", 500, &values);
+    assert!(dcf.contains("[MandatoryObjects]\nSupportedObjects=2\n1=0x1000\n2=0x1001\n"), "{dcf}");
+    assert!(dcf.contains("[OptionalObjects]\nSupportedObjects=1\n1=0x1008\n"), "{dcf}");
+    assert!(dcf.contains("[ManufacturerObjects]\nSupportedObjects=1\n1=0x2000\n"), "{dcf}");
+    assert!(dcf.contains("ParameterValue=lely-ü\n") && dcf.contains("Baudrate=500\n"), "{dcf}");
+    let back = loaded(&dcf);
+    assert_eq!(back.od.objects.len(), l.od.objects.len(), "the dummies come back from its [DummyUsage]");
+    assert!(back.warnings.is_empty(), "{:?}", back.warnings);
+    assert_eq!(
+        back.od.entry(ObjectIndex::new(0x2000, 0)).unwrap().parameter_value.as_ref().unwrap().value,
+        values[&ObjectIndex::new(0x2000, 0)]
+    );
+}
