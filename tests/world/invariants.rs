@@ -74,6 +74,10 @@ pub struct Checker {
     /// core may still replace later (a fault on one drive with `quick_stop_faulty` leaves
     /// the others taking set-points): each such replacement is one of these.
     reported_waiting: u64,
+    /// Set-points counted taken because the drives already held their targets (the same
+    /// values as the one before): the core may still hold one waiting for its handshake,
+    /// and a later set-point may then supersede it, losing nothing the drives show.
+    held_taken: u64,
     /// E-stops answered `Done`: (drive, deadline) for every drive that must leave
     /// operation enabled.
     stops_due: Vec<(usize, Instant, bool)>,
@@ -102,6 +106,7 @@ impl Checker {
             open: Vec::new(),
             superseded: w.core.status().counters.setpoints_superseded,
             reported_waiting: 0,
+            held_taken: 0,
             stops_due: Vec::new(),
             foreign_due: Vec::new(),
             prev_state: w.sims.iter().map(|s| s.snapshot().state).collect(),
@@ -271,6 +276,8 @@ impl Checker {
                 self.stats.setpoints_reported += 1;
             } else if self.reported_waiting > 0 {
                 self.reported_waiting -= 1;
+            } else if self.held_taken > 0 {
+                self.held_taken -= 1;
             } else {
                 self.fail(w, "the core counts a set-point superseded that was not waiting".into());
             }
@@ -309,6 +316,8 @@ impl Checker {
             }
             let newest = k + 1 == self.open.len();
             let ob = self.open.remove(k);
+            // Taken while the drives already held it: perhaps still waiting in the core.
+            self.held_taken = if ob.held { self.held_taken + 1 } else { 0 };
             self.open.drain(..k);
             if newest {
                 let wrong: Vec<String> = status
