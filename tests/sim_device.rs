@@ -414,3 +414,30 @@ async fn faults_from_the_configuration_apply_at_start() {
     assert_eq!(abort_of(h.upload(N, o(0x1000, 0)).await), AbortCode::HARDWARE_ERROR);
     assert!(h.upload(N, o(0x1000, 0)).await.is_ok());
 }
+
+/// The drive's own reaction when the master's heartbeat stops is 0x6007's (CiA 402 abort
+/// connection option): a fault (1), a quick stop (3, braked, then power off) or power off
+/// (2); each is said by EMCY 0x8130.
+#[tokio::test(start_paused = true)]
+async fn a_lost_master_heartbeat_does_what_0x6007_says() {
+    for (option, want) in [(1, State::Fault), (3, State::SwitchOnDisabled), (2, State::SwitchOnDisabled)] {
+        let r = rig();
+        let h = &r.h;
+        let mut events = h.subscribe().unwrap();
+        h.write(N, o(0x6007, 0), &Value::Signed(option), DataType::Integer16).await.unwrap();
+        // The drive watches node 127's heartbeat with a 300 ms budget; it comes every 100 ms.
+        h.write(N, o(0x1016, 1), &Value::Unsigned((127 << 16) | 300), DataType::Unsigned32).await.unwrap();
+        h.start_heartbeat(NodeId::new(127).unwrap(), Duration::from_millis(100)).unwrap();
+        tokio::time::sleep(Duration::from_millis(250)).await;
+        controlword(h, 0x06).await;
+        controlword(h, 0x0F).await;
+        assert_eq!(state(h).await, State::OperationEnabled);
+        h.stop_heartbeat().unwrap();
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        assert_eq!(state(h).await, want, "0x6007 = {option}");
+        let emcys: Vec<u16> = std::iter::from_fn(|| events.try_recv().ok())
+            .filter_map(|e| if let MasterEvent::Emcy(e) = e { Some(e.code) } else { None })
+            .collect();
+        assert_eq!(emcys, vec![0x8130], "0x6007 = {option}");
+    }
+}

@@ -645,3 +645,84 @@ fn a_second_master_is_refused_while_the_service_holds_the_interface() {
     assert!(err.contains("is in use by another morphd") && err.contains(": morphd run"), "{err}");
     assert!(err.contains(&format!("{lock_dir}/morphd-")), "{err}");
 }
+
+/// First contact over a real kernel's CAN (issue 21): `scan` lists the four simulated
+/// drives and a node that is no drive (python-canopen's LocalNode at node 9); `verify`
+/// matches right after `commission` and sends no SDO download meanwhile (candump), then
+/// names the node and object python-canopen changed behind morphd's back (exit 3); and
+/// `run --no-commission` keeps every drive disabled, naming that object.
+#[test]
+fn scan_verify_and_a_run_without_commissioning_against_a_drive_changed_behind_morphds_back() {
+    let python = std::env::var("MORPHD_PYTHON").expect("MORPHD_PYTHON (scripts/vcan-test.sh makes one)");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = sim("1,2,3,4", dir.path());
+    let mut stranger =
+        spawn(&python, &[root.join("tests/peer/sdo_server.py").to_str().unwrap(), &iface(), "9", "300"], dir.path());
+    let mut ready = String::new();
+    BufReader::new(stranger.0.stdout.take().unwrap()).read_line(&mut ready).unwrap();
+    assert!(ready.contains("serving"), "{ready}");
+    // A slow guest answers late: 3 s per request (the lane's SDO budget).
+    let o = morphd(&["scan", "--bus", &iface(), "--json", "--timeout-ms", "3000"]);
+    assert!(o.status.success(), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    let found: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let status: Vec<(u64, String)> = found
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| (n["node"].as_u64().unwrap(), n["status"].as_str().unwrap().to_string()))
+        .collect();
+    let want: Vec<(u64, String)> =
+        [(1, "configured"), (2, "configured"), (3, "configured"), (4, "configured"), (9, "unexpected")]
+            .iter()
+            .map(|(n, s)| (*n, s.to_string()))
+            .collect();
+    assert_eq!(status, want, "{found}");
+    assert_eq!(found[4]["device_type"], 0x0002_0192, "the LocalNode's own 0x1000: {found}");
+    let o = morphd(&["commission", "--bus", &iface()]);
+    assert!(o.status.success(), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    let dump = spawn("candump", &["-l", &iface()], dir.path());
+    std::thread::sleep(Duration::from_millis(300));
+    let o = morphd(&["verify", "--bus", &iface()]);
+    assert_eq!(o.status.code(), Some(0), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&dump, "INT");
+    std::thread::sleep(Duration::from_millis(300));
+    let log = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("candump-"))
+        .expect("a candump log");
+    let records = morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), "candump").unwrap();
+    let requests: Vec<_> = records.iter().filter(|r| (0x601..=0x604).contains(&r.frame.raw_id())).collect();
+    assert!(requests.len() > 150, "verify read every planned object: {} requests", requests.len());
+    let downloads = requests.iter().filter(|r| r.frame.data().first().is_some_and(|b| b >> 5 <= 1)).count();
+    assert_eq!(downloads, 0, "verify sends uploads only");
+    assert!(!records.iter().any(|r| r.frame.raw_id() == 0), "and no NMT command");
+    // python-canopen, another master, changes node 3's speed P gain.
+    foreign_master(&["3", "write", "60F9", "1", "1000"]);
+    let o = morphd(&["verify", "--bus", &iface(), "--json"]);
+    assert_eq!(o.status.code(), Some(3), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let differences: Vec<(u64, String)> = v["drives"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|d| {
+            d["differences"].as_array().unwrap().iter().map(|x| (d["node"].as_u64().unwrap(), x["object"].to_string()))
+        })
+        .collect();
+    assert_eq!(differences, vec![(3, "\"0x60F9:01\"".to_string())], "{v}");
+    // A run that does not commission verifies first: nothing enabled, the object named.
+    let (run, addr) = start_run(&["--no-commission"], dir.path());
+    let s = wait_json(&addr, 30, |s| s["mode"] == "estop" && drive(s, 3)["fault"].is_string());
+    assert!(s["estop_cause"].as_str().unwrap().contains("node(s) 3 differ"), "{s}");
+    assert!(drive(&s, 3)["fault"].as_str().unwrap().contains("0x60F9:01"), "{s}");
+    std::thread::sleep(Duration::from_secs(1));
+    let (_, s) = http(&addr, "GET", "/api/status", None);
+    assert!(s["drives"].as_array().unwrap().iter().all(|d| d["state"] != "operation_enabled"), "{s}");
+    assert_eq!(drive(&s, 3)["nmt"], "pre_operational", "the unverified drive is not even started: {s}");
+    signal(&run, "TERM");
+    drop(stranger);
+}

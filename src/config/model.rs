@@ -142,6 +142,8 @@ pub struct Supervision {
     /// unreferenced with a fault.
     pub reference_tolerance_mm: f64,
     pub fault_reaction: FaultReaction,
+    /// What each drive does by itself when it loses the master's heartbeat (0x6007).
+    pub drive_on_master_lost: MasterLost,
     /// How long a drive may take to reach operation enabled.
     pub enable_timeout: Duration,
     /// Required on every API request but GET /api/status when listening off loopback
@@ -215,6 +217,31 @@ impl Default for Control {
             position_kp_per_s: 2.0,
             host_feedback_timeout: Duration::from_millis(100),
             setpoint_ack_timeout: Duration::from_millis(250),
+        }
+    }
+}
+
+/// What a drive does by itself when the master's heartbeat stops (the host died or its
+/// bus link did): written to each drive's 0x6007. Never nothing: the skin would go on
+/// being pushed by a drive nobody supervises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MasterLost {
+    /// Fault (0x6007 = 1, the EPOS2's default): the fault reaction stops it and the
+    /// fault stays latched until a reset.
+    Fault,
+    /// Disable voltage (2): the power stage off at once; a self-locking mechanism holds.
+    DisableVoltage,
+    /// Quick stop (3): braked with the quick stop deceleration, then power off.
+    QuickStop,
+}
+
+impl MasterLost {
+    /// The value of 0x6007.
+    pub fn code(self) -> i64 {
+        match self {
+            MasterLost::Fault => 1,
+            MasterLost::DisableVoltage => 2,
+            MasterLost::QuickStop => 3,
         }
     }
 }

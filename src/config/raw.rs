@@ -170,6 +170,7 @@ pub struct RawSupervision {
     pub lvdt_trim_max_mm: Option<S<f64>>,
     pub reference_tolerance_mm: Option<S<f64>>,
     pub fault_reaction: Option<S<String>>,
+    pub drive_on_master_lost: Option<S<String>>,
     pub enable_timeout_ms: Option<S<i64>>,
     pub api_token: Option<S<String>>,
     pub realtime: Option<S<bool>>,

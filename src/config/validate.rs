@@ -583,6 +583,23 @@ impl Validator<'_> {
                 }
             },
         };
+        let drive_on_master_lost = match &s.drive_on_master_lost {
+            None => MasterLost::Fault,
+            Some(v) => match v.get_ref().as_str() {
+                "fault" => MasterLost::Fault,
+                "disable_voltage" => MasterLost::DisableVoltage,
+                "quick_stop" => MasterLost::QuickStop,
+                other => {
+                    return Err(self.err(
+                        v,
+                        "supervision.drive_on_master_lost",
+                        format!(
+                            "{other:?} is not accepted: \"fault\", \"disable_voltage\" or \"quick_stop\" (a drive that does nothing when the master is gone is not offered)"
+                        ),
+                    ));
+                }
+            },
+        };
         let api_token = match &s.api_token {
             Some(t) => {
                 super::model::check_api_token(t.get_ref()).map_err(|e| self.err(t, "supervision.api_token", e))?;
@@ -635,6 +652,7 @@ impl Validator<'_> {
                 None => 0.02,
             },
             fault_reaction,
+            drive_on_master_lost,
             enable_timeout: match &s.enable_timeout_ms {
                 Some(v) => self.ms(v, "supervision.enable_timeout_ms", 60_000)?,
                 None => Duration::from_secs(2),

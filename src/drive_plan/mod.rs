@@ -179,6 +179,12 @@ pub fn drive_params(config: &Config, drive: &DriveConfig) -> (Vec<Param>, Vec<Pa
         prm(o::POSITION_WINDOW, u(p.position_window_counts.into()), "position window, counts"),
         prm(o::POSITION_WINDOW_TIME, u(p.position_window_time_ms.into()), "position window time, ms"),
         prm(o::HOME_POSITION, Value::Signed(0), "home position (homing method 35 sets it)"),
+        prm(o::HOME_OFFSET, Value::Signed(0), "home offset (no move after a homing)"),
+        prm(
+            o::ABORT_CONNECTION_OPTION,
+            Value::Signed(config.supervision.drive_on_master_lost.code()),
+            "abort connection option (the drive's reaction to a lost master heartbeat)",
+        ),
         prm(o::PROFILE_VELOCITY, u(p.velocity_rpm.into()), "profile velocity, rpm"),
         prm(o::PROFILE_ACCELERATION, u(p.acceleration_rpm_s.into()), "profile acceleration, rpm/s"),
         prm(o::PROFILE_DECELERATION, u(p.deceleration_rpm_s.into()), "profile deceleration, rpm/s"),

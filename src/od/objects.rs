@@ -38,6 +38,14 @@ pub const PDO_INHIBIT: u8 = 3;
 
 // CiA 402: the drive.
 pub const CONTROLWORD: ObjectIndex = at(0x6040, 0);
+/// Abort connection option code (CiA 402): what the drive does when it loses its master
+/// (the consumer heartbeat 0x1016 times out): 0 nothing, 1 fault, 2 disable voltage, 3
+/// quick stop. ASSUMPTION: an EPOS2 has it as INTEGER16 rw, default 1, range 0..3 (maxon's
+/// EDS was not at hand: `od/epos2.eds` has it from CiA 402).
+pub const ABORT_CONNECTION_OPTION: ObjectIndex = at(0x6007, 0);
+/// Home offset: what a homing moves after it found its reference. Method 35 finds none;
+/// morphd writes 0 so that it cannot move whatever an EPOS2 does with it.
+pub const HOME_OFFSET: ObjectIndex = at(0x607C, 0);
 /// Supported drive modes (bits: 0 profile position, 2 profile velocity, 5 homing, 6
 /// interpolated position; 16-20 maxon's position, velocity, current, master encoder and
 /// step/direction modes). ASSUMPTION: `od/epos2.eds` has 0x001F0065 from that list;

@@ -130,6 +130,21 @@ impl Drive {
         }
     }
 
+    /// The master was lost and 0x6007 is not "fault": 2 disable voltage (power off at
+    /// once), 3 quick stop (braked, then power off), 0 nothing.
+    pub fn abort_connection(&mut self, option: i64) {
+        let powered = matches!(self.state, State::ReadyToSwitchOn | State::SwitchedOn | State::OperationEnabled);
+        match option {
+            2 if powered || self.state == State::QuickStopActive => {
+                self.state = State::SwitchOnDisabled;
+                self.moving = false;
+            }
+            3 if self.state == State::OperationEnabled => self.state = State::QuickStopActive,
+            3 if powered => self.state = State::SwitchOnDisabled,
+            _ => {}
+        }
+    }
+
     /// After a reboot: power off, the encoder restarts from 0 where the motor stands.
     pub fn reboot(&mut self) {
         let mut axis = self.axis.clone();

@@ -177,10 +177,22 @@ impl SimNode {
             self.consumer_last = None;
             let silent = (self.now - last).as_millis().min(u128::from(u16::MAX)) as u16;
             let b = silent.to_le_bytes();
-            self.drive.raise(codes::HEARTBEAT, [node as u8, b[0], b[1], 0, 0]);
-            if self.drive.raised.is_empty() {
-                // Already in fault: the drive is stopped; report the error anyway.
-                self.emcy(codes::HEARTBEAT, [node as u8, b[0], b[1], 0, 0]);
+            let info = [node as u8, b[0], b[1], 0, 0];
+            // What 0x6007 asks (CiA 402 abort connection option): 1 fault; 2 disable
+            // voltage, 3 quick stop, 0 nothing, each with the EMCY that says why
+            // (ASSUMPTION: an EPOS2 reports the loss by EMCY whatever it does).
+            match self.store.signed(o::ABORT_CONNECTION_OPTION) {
+                1 => {
+                    self.drive.raise(codes::HEARTBEAT, info);
+                    if self.drive.raised.is_empty() {
+                        // Already in fault: the drive is stopped; report the error anyway.
+                        self.emcy(codes::HEARTBEAT, info);
+                    }
+                }
+                option => {
+                    self.emcy(codes::HEARTBEAT, info);
+                    self.drive.abort_connection(option);
+                }
             }
             self.announce_faults();
         }

@@ -2,10 +2,12 @@
 
 Usage: foreign_master.py IFACE EDS NODE enable
        foreign_master.py IFACE EDS NODE move COUNTS
+       foreign_master.py IFACE EDS NODE write INDEX SUB VALUE
 
 enable: CiA 402 shutdown, switch on, enable operation (0x6040 := 6, 7, 0x0F) over SDO.
 move:   a new profile-position target COUNTS beyond the drive's position (0x607A), then
         a new-set-point edge with change-immediately (0x6040 := 0x0F, 0x3F) over SDO.
+write:  one object (INDEX and SUB in hexadecimal) := VALUE, typed from the EDS.
 Prints what it did; exits non-zero, saying why, if the drive refused.
 
 morphd answers a drive powered behind its back with a quick stop over SDO at once, on the
@@ -41,8 +43,13 @@ def main():
             steps = [(f"0x607A := {target} (from {pos})", write, (0x607A, target)),
                      ("0x6040 := 0x0F", write, (0x6040, 0x0F)),
                      ("0x6040 := 0x3F", write, (0x6040, 0x3F))]
+        elif action == "write":
+            index, sub, value = int(sys.argv[5], 16), int(sys.argv[6], 16), int(sys.argv[7], 0)
+            def write_sub(index, sub, value):
+                node.sdo[index][sub].raw = value
+            steps = [(f"0x{index:04X}:{sub:02X} := {value}", write_sub, (index, sub, value))]
         else:
-            sys.exit(f"unknown action {action!r}: enable or move")
+            sys.exit(f"unknown action {action!r}: enable, move or write")
         for k, (what, fn, args) in enumerate(steps):
             try:
                 fn(*args)

@@ -113,6 +113,7 @@ impl Core {
         d.lvdt_mm = Some(f.lvdt_mm);
         d.target_reached = f.statusword & sw::TARGET_REACHED != 0;
         d.feedback_samples += 1;
+        d.heard_since_job = true;
         self.watch.seen(i, now);
         self.verify_reference(i);
         let state = State::from_statusword(f.statusword);

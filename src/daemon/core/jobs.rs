@@ -65,6 +65,8 @@ impl Core {
             return Err(Refusal::Cancelled { what: "the procedure" });
         };
         self.watch.restart(now);
+        // What the drives last showed may predate what the job did to them.
+        self.drives.iter_mut().for_each(|d| d.heard_since_job = false);
         let name = job.name();
         let failed = |failure| Refusal::Failed { job: name, failure };
         match (job, result) {

@@ -50,6 +50,9 @@ pub(super) struct DriveSlot {
     pub(super) armed_nmt: bool,
     /// Seen in operation enabled since supervision (re)started: likewise.
     pub(super) armed_402: bool,
+    /// A feedback came since the last job ended (its state is not older than what the
+    /// job did to the drive).
+    pub(super) heard_since_job: bool,
     /// Its error history 0x1003 as last read, newest first (`None` before the first read).
     pub(super) error_history: Option<Vec<u32>>,
     /// A read of 0x1003 is under way.
@@ -85,6 +88,7 @@ impl DriveSlot {
             verify_reference: None,
             armed_nmt: false,
             armed_402: false,
+            heard_since_job: true,
             error_history: None,
             history_reading: false,
         }

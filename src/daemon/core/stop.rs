@@ -63,9 +63,12 @@ impl Core {
             let Some(i) = self.index_of(node) else { continue };
             // A running job (a reset enabling the drives) may have powered it since its
             // last feedback, and a drive outside NMT operational sends none: only a stop
-            // confirmed after this one counts then.
+            // confirmed after this one counts then. So does one that ended a moment ago:
+            // the last feedback may predate its last enable (`heard_since_job`).
             let operational = self.drives[i].nmt == Some(NmtState::Operational);
-            let stopped = self.job.is_none() && operational && self.drives[i].state.is_some_and(stop_confirmed_by);
+            let d = &self.drives[i];
+            let stopped =
+                self.job.is_none() && d.heard_since_job && operational && d.state.is_some_and(stop_confirmed_by);
             if self.drives[i].nmt == Some(NmtState::Stopped) {
                 // A stopped node serves no SDO (and ignores RPDOs): pre-operational first.
                 self.actions.push_back(Action::Nmt(NmtCommand::PreOperational, node));
