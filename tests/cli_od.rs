@@ -15,7 +15,7 @@ fn the_shipped_epos2_eds_passes_od_check() {
     let o = morphd(&["od", "check", "od/epos2.eds"]);
     assert!(o.status.success(), "{}{}", out(&o), String::from_utf8_lossy(&o.stderr));
     let text = out(&o);
-    assert!(text.contains("od/epos2.eds: ok: 65 objects"), "{text}");
+    assert!(text.contains("od/epos2.eds: ok: 66 objects"), "{text}");
     assert!(text.contains("0 warning(s)") && !text.contains("note:"), "{text}");
 }
 

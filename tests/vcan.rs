@@ -694,7 +694,8 @@ fn scan_verify_and_a_run_without_commissioning_against_a_drive_changed_behind_mo
         .map(|e| e.path())
         .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("candump-"))
         .expect("a candump log");
-    let records = morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), "candump").unwrap();
+    let records =
+        morphd::bus::candump::read_all(BufReader::new(std::fs::File::open(&log).unwrap()), "candump").unwrap();
     let requests: Vec<_> = records.iter().filter(|r| (0x601..=0x604).contains(&r.frame.raw_id())).collect();
     assert!(requests.len() > 150, "verify read every planned object: {} requests", requests.len());
     let downloads = requests.iter().filter(|r| r.frame.data().first().is_some_and(|b| b >> 5 <= 1)).count();
