@@ -469,6 +469,9 @@ fn sdo_round_trips_morphd_against_python_canopen() {
     let python = std::env::var("MORPHD_PYTHON").expect("MORPHD_PYTHON (scripts/vcan-test.sh makes one)");
     let dir = tempfile::tempdir().unwrap();
     let _sim = sim("1", dir.path());
+    // Wait for the drive to answer (an event, not a fixed time: a busy guest starts it late).
+    let answers = || morphd(&["sdo", "--bus", &iface(), "--node", "1", "read", "0x1000", "0"]).status.success();
+    assert!((0..10).any(|_| answers()), "the simulated drive never answered");
     let count = "2000";
     let o = Command::new(exe())
         .args(["bench", "sdo", "--config", lane_config(), "--bus", &iface(), "--node", "1", "--count", count])
