@@ -48,6 +48,11 @@ if [ "$status" = 0 ]; then
 fi
 
 if [ "$status" = 0 ]; then
+    echo "== EDS files we did not write, in morphd and python-canopen (scripts/vendor-files-test.sh)"
+    scripts/vendor-files-test.sh 2>&1 | tee -a "$log" || status=$?
+fi
+
+if [ "$status" = 0 ]; then
     if [ "${MORPHD_SKIP_VCAN:-0}" = 1 ] && [ "${CI:-}" != true ]; then
         echo "== vcan lane SKIPPED (MORPHD_SKIP_VCAN=1): the SocketCAN tests did not run"
     else

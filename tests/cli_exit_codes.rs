@@ -66,7 +66,7 @@ fn a_refused_input_file_is_6() {
         assert!(err(&o).contains("bad.toml:1"), "{cmd}: {}", err(&o));
     }
     let eds = dir.path().join("broken.eds");
-    std::fs::write(&eds, "[OptionalObjects]\nSupportedObjects=2\n1=0x2000\n").unwrap();
+    std::fs::write(&eds, "[OptionalObjects]\nSupportedObjects=1\n1=0x2000\n[2000]\nDataType=0x0007\n").unwrap();
     let o = morphd(&["od", "check", eds.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(6), "{}", err(&o));
     // A device named as an input file is refused at once (it used to hang reading it).

@@ -150,8 +150,8 @@ fn bad_eds_named_by_the_config_is_reported() {
         ),
         (
             "[60F9sub1]\nParameterName=Speed Regulator P-Gain\nObjectType=0x7\nDataType=0x0003",
-            "[60F9sub1]\nParameterName=Speed Regulator P-Gain\nObjectType=0x7\nDataType=0x0077",
-            "unknown DataType 0x0077",
+            "[60F9sub1]\nParameterName=Speed Regulator P-Gain\nObjectType=0x7\nDataType=0x0030",
+            "unknown DataType 0x0030",
         ),
     ];
     for (from, to, needle) in cases {

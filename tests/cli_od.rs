@@ -15,7 +15,7 @@ fn the_shipped_epos2_eds_passes_od_check() {
     let o = morphd(&["od", "check", "od/epos2.eds"]);
     assert!(o.status.success(), "{}{}", out(&o), String::from_utf8_lossy(&o.stderr));
     let text = out(&o);
-    assert!(text.contains("od/epos2.eds: ok: 66 objects"), "{text}");
+    assert!(text.contains("od/epos2.eds: ok: 70 objects"), "{text}");
     assert!(text.contains("0 warning(s)") && !text.contains("note:"), "{text}");
 }
 
@@ -29,7 +29,12 @@ fn od_check_reports_every_file_and_fails_on_any_error() {
     let good = dir.path().join("vendor.eds");
     std::fs::write(&good, vendor).unwrap();
     let bad = dir.path().join("broken.eds");
-    std::fs::write(&bad, "[OptionalObjects]\nSupportedObjects=2\n1=0x2000\n").unwrap();
+    // A reserved data type (0x000E): an error, where list inconsistencies are warnings.
+    std::fs::write(
+        &bad,
+        "[OptionalObjects]\nSupportedObjects=2\n1=0x2000\n[2000]\nParameterName=x\nDataType=0x000E\nAccessType=rw\n",
+    )
+    .unwrap();
     let (g, b) = (good.to_str().unwrap(), bad.to_str().unwrap());
 
     let o = morphd(&["od", "check", g, b]);
@@ -39,14 +44,14 @@ fn od_check_reports_every_file_and_fails_on_any_error() {
     assert!(text.contains(":7: warning: the file is not UTF-8: read as Latin-1"), "{text}");
     assert!(text.contains("vendor.eds: ok: 1 objects, 1 entries, 2 warning(s)"), "{text}");
     assert!(text.contains("note: not usable as a drive dictionary by morphd, it lacks 0x60F6:01"), "{text}");
-    assert!(text.contains("broken.eds:2: [OptionalObjects] SupportedObjects: list-count mismatch"), "{text}");
+    assert!(text.contains("broken.eds:6: [2000] DataType: unknown DataType 0x000E"), "{text}");
 
     let o = morphd(&["od", "check", "--json", g, b]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v[0]["ok"], true);
     assert_eq!(v[0]["warnings"].as_array().unwrap().len(), 2);
     assert_eq!(v[1]["ok"], false);
-    assert!(v[1]["error"].as_str().unwrap().contains("SupportedObjects=2 but 1"), "{v}");
+    assert!(v[1]["error"].as_str().unwrap().contains("unknown DataType 0x000E"), "{v}");
 
     let o = morphd(&["od", "show", g, "0x2000:0"]);
     assert!(o.status.success());

@@ -37,9 +37,12 @@ fn od() -> ObjectDictionary {
 }
 
 fn rig() -> Rig {
+    rig_with(&morphd::config::builtin())
+}
+
+fn rig_with(config: &morphd::config::Config) -> Rig {
     let bus = MemoryBus::new();
-    let config = morphd::config::builtin();
-    let (sim, _t) = runner::spawn(BusPort::Memory(bus.port()), &config, Arc::new(od()), &[N]);
+    let (sim, _t) = runner::spawn(BusPort::Memory(bus.port()), config, Arc::new(od()), &[N]);
     let cfg = SdoConfig { timeout: Duration::from_millis(50), upload_retries: 0, ..SdoConfig::default() };
     let (h, _d) = bus::spawn(BusPort::Memory(bus.port()), cfg);
     Rig { h, sim, bus }
@@ -439,5 +442,82 @@ async fn a_lost_master_heartbeat_does_what_0x6007_says() {
             .filter_map(|e| if let MasterEvent::Emcy(e) = e { Some(e.code) } else { None })
             .collect();
         assert_eq!(emcys, vec![0x8130], "0x6007 = {option}");
+    }
+}
+
+/// A fault while the drive moves is stopped as 0x605E says: 2 (an EPOS2's default) brakes
+/// on the quick stop ramp in "fault reaction active", then is in fault; 0 is in fault at
+/// once with the power stage off.
+#[tokio::test(start_paused = true)]
+async fn a_fault_while_moving_stops_as_0x605e_says() {
+    for option in [2i64, 0] {
+        let r = rig();
+        let h = &r.h;
+        wing_gains(h).await;
+        // 120 rpm = 1 mm/s; a quick stop ramp of 120 rpm/s brakes it in 1 s over 0.5 mm.
+        for (at, v) in
+            [(o(0x6081, 0), 120), (o(0x6083, 0), 2400), (o(0x6084, 0), 2400), (o(0x6085, 0), 120), (o(0x6065, 0), 6000)]
+        {
+            h.write(N, at, &Value::Unsigned(v), DataType::Unsigned32).await.unwrap();
+        }
+        h.write(N, o(0x605E, 0), &Value::Signed(option), DataType::Integer16).await.unwrap();
+        controlword(h, 0x06).await;
+        controlword(h, 0x0F).await;
+        h.write(N, o(0x607A, 0), &Value::Signed(4 * 4096), DataType::Integer32).await.unwrap();
+        controlword(h, 0x3F).await;
+        controlword(h, 0x2F).await;
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        let at_fault = r.sim.snapshot(N).await.unwrap().position_mm;
+        r.sim.inject(N, Fault::Emcy { code: 0x3210, manufacturer: [0; 5] });
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let mid = state(h).await;
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        let end = r.sim.snapshot(N).await.unwrap();
+        assert_eq!(end.state, State::Fault, "0x605E = {option}");
+        let braked = end.position_mm - at_fault;
+        if option == 2 {
+            assert_eq!(mid, State::FaultReactionActive, "braking on the quick stop ramp");
+            assert!((0.4..0.6).contains(&braked), "braked over {braked} mm, 0.5 mm expected");
+        } else {
+            assert_eq!(mid, State::Fault, "power off at once");
+            assert!(braked < 0.1, "coasted {braked} mm against the skin");
+        }
+        assert_eq!(end.current_a, 0.0, "power stage off in fault");
+    }
+}
+
+/// The encoder's polarity (0x2210:04 bit 0) must match its wiring: on a drive whose
+/// encoder counts against the motor, "normal" turns the position loop into positive
+/// feedback (a following error), "inverted" makes a clean move; on a normally wired one,
+/// the other way round.
+#[tokio::test(start_paused = true)]
+async fn the_encoder_polarity_must_match_its_wiring() {
+    for (reversed, inverted, moves) in [(true, false, false), (true, true, true), (false, true, false)] {
+        let mut config = morphd::config::builtin();
+        if reversed {
+            config.sim.encoder_reversed = vec![N];
+        }
+        let r = rig_with(&config);
+        let h = &r.h;
+        wing_gains(h).await;
+        for (at, v) in [(o(0x6081, 0), 120), (o(0x6083, 0), 240), (o(0x6084, 0), 240), (o(0x6065, 0), 2000)] {
+            h.write(N, at, &Value::Unsigned(v), DataType::Unsigned32).await.unwrap();
+        }
+        w16(h, o(0x2210, 4), u64::from(inverted)).await.unwrap();
+        controlword(h, 0x06).await;
+        controlword(h, 0x0F).await;
+        h.write(N, o(0x607A, 0), &Value::Signed(4096), DataType::Integer32).await.unwrap();
+        controlword(h, 0x3F).await;
+        controlword(h, 0x2F).await;
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        let snap = r.sim.snapshot(N).await.unwrap();
+        let case = format!("wired reversed {reversed}, 0x2210:04 = {}", u8::from(inverted));
+        if moves {
+            assert_eq!(snap.fault, None, "{case}: {snap:?}");
+            assert!((snap.position_mm - 1.0).abs() < 0.01, "{case}: {snap:?}");
+            assert!((snap.skin_mm - 1.0).abs() < 0.05, "{case}: the skin moves the commanded way: {snap:?}");
+        } else {
+            assert_eq!(snap.fault, Some(0x8611), "{case}: {snap:?}");
+        }
     }
 }

@@ -67,7 +67,7 @@ async fn read_u32(h: &BusHandle, node: NodeId, at: ObjectIndex, t: DataType) -> 
 async fn read_node(h: &BusHandle, od: &ObjectDictionary, node: NodeId, device_type: u32) -> Found {
     let identity = |sub| read_u32(h, node, ObjectIndex::new(0x1018, sub), DataType::Unsigned32);
     let version = |sub| async move {
-        let at = ObjectIndex::new(0x2003, sub);
+        let at = ObjectIndex::new(objects::VERSION, sub);
         let entry = od.entry(at)?;
         h.read(node, at, entry.data_type).await.ok()?.as_i128().and_then(|v| u32::try_from(v).ok())
     };

@@ -1,5 +1,6 @@
 //! Configuration in two stages: `raw` (the TOML as written) and `model` (validated).
 
+pub mod drive_io;
 pub mod error;
 pub mod model;
 pub mod raw;
@@ -7,6 +8,7 @@ mod validate;
 
 use std::path::Path;
 
+pub use drive_io::*;
 pub use error::ConfigError;
 pub use model::*;
 

@@ -28,6 +28,8 @@ pub struct Config {
     pub supervision: Supervision,
     pub control: Control,
     pub sim: Sim,
+    /// `[[digital_inputs]]`: what each drive's inputs do (0x2070, 0x2071); empty: none.
+    pub digital_inputs: Vec<super::drive_io::DigitalInput>,
     pub drives: Vec<DriveConfig>,
 }
 
@@ -46,6 +48,10 @@ pub struct Sim {
     pub seed: u64,
     /// Faults the simulated drives start with, as (node, fault).
     pub faults: Vec<(NodeId, crate::model::faults::Fault)>,
+    /// Drives whose encoder is wired to count against the motor's positive direction: on
+    /// them 0x2210:04 must say "inverted" (`mechanism.encoder_polarity`), or the position
+    /// loop runs away into a following error, as on a real drive.
+    pub encoder_reversed: Vec<NodeId>,
 }
 
 impl Default for Sim {
@@ -57,6 +63,7 @@ impl Default for Sim {
             lvdt_noise_mv: 0.5,
             seed: 1,
             faults: Vec::new(),
+            encoder_reversed: Vec::new(),
         }
     }
 }
@@ -96,6 +103,8 @@ pub struct Identity {
 pub struct Mechanism {
     pub travel_mm_per_rev: f64,
     pub encoder_counts_per_rev: u32,
+    /// The position sensor and its polarity (0x2210:02/04).
+    pub sensors: super::drive_io::Sensors,
 }
 
 impl Mechanism {

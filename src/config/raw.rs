@@ -21,7 +21,17 @@ pub struct RawConfig {
     pub control: RawControl,
     #[serde(default)]
     pub sim: RawSim,
+    pub digital_inputs: Option<S<Vec<RawDigitalInput>>>,
     pub drives: S<Vec<RawDrive>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDigitalInput {
+    pub pin: S<i64>,
+    pub function: S<String>,
+    /// "high" (the default) or "low".
+    pub active: Option<S<String>>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -45,6 +55,7 @@ pub struct RawSim {
     pub lvdt_noise_mv: Option<S<f64>>,
     pub seed: Option<S<i64>>,
     pub faults: Option<S<Vec<String>>>,
+    pub encoder_reversed: Option<S<Vec<S<i64>>>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -98,6 +109,9 @@ pub struct RawMotor {
 pub struct RawMechanism {
     pub travel_mm_per_rev: S<f64>,
     pub encoder_counts_per_rev: S<i64>,
+    pub position_sensor: Option<S<String>>,
+    pub encoder_polarity: Option<S<String>>,
+    pub hall_polarity: Option<S<String>>,
 }
 
 #[derive(Debug, Deserialize)]

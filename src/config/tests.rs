@@ -250,3 +250,59 @@ fn a_device_given_as_the_configuration_is_refused_at_once() {
     let e = load(std::path::Path::new("/dev/zero")).unwrap_err();
     assert!(e.message.contains("not a regular file"), "{e}");
 }
+
+#[test]
+fn sensors_and_digital_inputs() {
+    let c = builtin();
+    assert_eq!(c.mechanism.sensors, Sensors::default());
+    assert!(c.digital_inputs.is_empty(), "no input function unless configured");
+    let with_inputs = WING_TOML
+        .replace("# [[digital_inputs]]", "[[digital_inputs]]")
+        .replace("# pin = 6", "pin = 6")
+        .replace("# function = \"negative", "function = \"negative")
+        .replace("# active = \"low\"", "active = \"low\"")
+        .replace("encoder_polarity = \"normal\"", "encoder_polarity = \"inverted\"")
+        .replace("# encoder_reversed = [2]", "encoder_reversed = [2]");
+    let c = parse(&with_inputs, "t", None).unwrap();
+    assert_eq!(
+        c.digital_inputs,
+        vec![DigitalInput { pin: 6, function: InputFunction::NegativeLimitSwitch, active_low: true }]
+    );
+    assert_eq!(c.mechanism.sensors.encoder, Polarity::Inverted);
+    assert_eq!(c.sim.encoder_reversed, vec![crate::canopen::NodeId::new(2).unwrap()]);
+    for (from, to, key, says) in [
+        ("pin = 6", "pin = 11", "digital_inputs[0].pin", "accepted 1..=10"),
+        ("function = \"negative_limit_switch\"", "function = \"brake\"", "digital_inputs[0].function", "quick_stop"),
+        ("active = \"low\"", "active = \"off\"", "digital_inputs[0].active", "\"high\" or \"low\""),
+        (
+            "encoder_polarity = \"inverted\"",
+            "encoder_polarity = \"reversed\"",
+            "mechanism.encoder_polarity",
+            "\"inverted\"",
+        ),
+        (
+            "position_sensor = \"encoder_with_index\"",
+            "position_sensor = \"ssi\"",
+            "mechanism.position_sensor",
+            "hall_sensors",
+        ),
+        ("encoder_reversed = [2]", "encoder_reversed = [0]", "sim.encoder_reversed", "1..=127"),
+    ] {
+        let text = with_inputs.replace(from, to);
+        assert_ne!(text, with_inputs, "{from}");
+        let e = parse(&text, "t", None).expect_err(from);
+        assert_eq!(e.key, key, "{e}");
+        assert!(e.message.contains(says), "{e}");
+        assert_eq!(e.line, line_of(&text, to), "{e}");
+    }
+    // One input per pin and one per function.
+    let twice = with_inputs
+        .replace("active = \"low\"", "active = \"low\"\n[[digital_inputs]]\npin = 6\nfunction = \"quick_stop\"");
+    let e = parse(&twice, "t", None).unwrap_err();
+    assert_eq!(e.key, "digital_inputs[1].pin");
+    assert!(e.message.contains("already digital_inputs[0]'s"), "{e}");
+    let same_function =
+        twice.replace("pin = 6\nfunction = \"quick_stop\"", "pin = 5\nfunction = \"negative_limit_switch\"");
+    let e = parse(&same_function, "t", None).unwrap_err();
+    assert_eq!(e.key, "digital_inputs[1].function");
+}

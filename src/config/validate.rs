@@ -23,6 +23,8 @@ pub struct Validator<'a> {
 
 type R<T> = Result<T, ConfigError>;
 
+mod drive_io;
+
 /// Whose range the motor's limits are.
 const MOTOR: &str = "a small DC motor such as the paper's maxon EC";
 /// Whose range a skin displacement is.
@@ -116,6 +118,7 @@ impl Validator<'_> {
                     10_000_000,
                     "counts",
                 )? as u32,
+                sensors: self.sensors(&raw.mechanism)?,
             },
             gains: GainsSpec {
                 current: self.loop_spec(&raw.gains.current, "gains.current", false)?,
@@ -131,6 +134,7 @@ impl Validator<'_> {
             supervision,
             control: self.control(&raw.control)?,
             sim: self.sim(&raw.sim)?,
+            digital_inputs: self.digital_inputs(raw.digital_inputs.as_ref())?,
             drives,
         })
     }
@@ -246,6 +250,7 @@ impl Validator<'_> {
                     })
                     .collect::<R<Vec<_>>>()?,
             },
+            encoder_reversed: self.encoder_reversed(s.encoder_reversed.as_ref())?,
         })
     }
 

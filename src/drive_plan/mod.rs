@@ -6,7 +6,7 @@ pub mod host_loop;
 
 use crate::canopen::pdo::{Direction, PdoConfig, PdoError, PdoMap, Transmission};
 use crate::canopen::{NodeId, ObjectIndex};
-use crate::config::{Config, DriveConfig, Strategy};
+use crate::config::{Config, DigitalInput, DriveConfig, Strategy, input_masks};
 use crate::gains::{GainError, OutOfRange, gain_table, table::checked_values};
 use crate::od::{LimitError, ObjectDictionary, Value};
 
@@ -51,8 +51,9 @@ pub const LVDT_INPUT: ObjectIndex = o::ANALOG_INPUT_1;
 
 /// EC motor, block commutated (Hall sensors, two-phase conduction as in the paper).
 const MOTOR_TYPE_EC_BLOCK: u64 = 11;
-/// Incremental encoder with index.
-const SENSOR_ENCODER_WITH_INDEX: u64 = 1;
+/// 0x605E = 2, an EPOS2's default, written so that a drive changed by someone else stops
+/// the same way: on a fault the skin is braked, not let go against its load.
+const FAULT_REACTION_QUICK_STOP_RAMP: i64 = 2;
 
 /// The 0x1016 entry that makes a drive watch the daemon's heartbeat: node id in bits
 /// 16-23, the time after which it is lost (period x loss factor) in bits 0-15; 0 = off.
@@ -162,9 +163,14 @@ pub fn drive_params(config: &Config, drive: &DriveConfig) -> (Vec<Param>, Vec<Pa
             u(u64::from(config.mechanism.encoder_counts_per_rev / 4)),
             "encoder pulses per revolution",
         ),
-        prm(o::POSITION_SENSOR_TYPE, u(SENSOR_ENCODER_WITH_INDEX), "position sensor type"),
+        prm(o::POSITION_SENSOR_TYPE, u(config.mechanism.sensors.position_sensor.code().into()), "position sensor type"),
+        prm(
+            o::POSITION_SENSOR_POLARITY,
+            u(config.mechanism.sensors.polarity_bits().into()),
+            "position sensor polarity (bit 0 encoder, bit 1 Hall sensors inverted)",
+        ),
     ];
-    let after = vec![
+    let mut after = vec![
         prm(
             o::SOFTWARE_LIMIT_MIN,
             Value::Signed((drive.travel_min_mm * cpm).round() as i64),
@@ -184,6 +190,11 @@ pub fn drive_params(config: &Config, drive: &DriveConfig) -> (Vec<Param>, Vec<Pa
             o::ABORT_CONNECTION_OPTION,
             Value::Signed(config.supervision.drive_on_master_lost.code()),
             "abort connection option (the drive's reaction to a lost master heartbeat)",
+        ),
+        prm(
+            o::FAULT_REACTION_OPTION,
+            Value::Signed(FAULT_REACTION_QUICK_STOP_RAMP),
+            "fault reaction: brake on the quick stop ramp, then power off",
         ),
         prm(o::PROFILE_VELOCITY, u(p.velocity_rpm.into()), "profile velocity, rpm"),
         prm(o::PROFILE_ACCELERATION, u(p.acceleration_rpm_s.into()), "profile acceleration, rpm/s"),
@@ -205,7 +216,36 @@ pub fn drive_params(config: &Config, drive: &DriveConfig) -> (Vec<Param>, Vec<Pa
             "consumer heartbeat of the master (node << 16 | ms)",
         ),
     ];
+    after.extend(input_params(&config.digital_inputs));
     (params, after)
+}
+
+/// The digital inputs: each configured input routed to its function (0x2070:n), then
+/// 0x2071's masks enabling and executing those functions only. Inputs not configured are
+/// left as routed: with their functions neither enabled nor executed they do nothing.
+pub fn input_params(inputs: &[DigitalInput]) -> Vec<Param> {
+    let mut out: Vec<Param> = inputs
+        .iter()
+        .map(|i| Param {
+            object: ObjectIndex::new(o::DIGITAL_INPUT_CONFIGURATION, i.pin),
+            value: Value::Unsigned(i.function.bit().into()),
+            what: "digital input function (its 0x2071 bit)",
+        })
+        .collect();
+    let m = input_masks(inputs);
+    let u = |v: u16| Value::Unsigned(v.into());
+    out.push(Param { object: o::DIGITAL_INPUT_MASK, value: u(m.enabled), what: "digital input functions enabled" });
+    out.push(Param {
+        object: o::DIGITAL_INPUT_POLARITY,
+        value: u(m.active_low),
+        what: "digital input functions active low",
+    });
+    out.push(Param {
+        object: o::DIGITAL_INPUT_EXECUTION_MASK,
+        value: u(m.executed),
+        what: "digital input functions executed",
+    });
+    out
 }
 
 pub fn plan(config: &Config, od: &ObjectDictionary, drive: &DriveConfig) -> Result<DrivePlan, PlanError> {
@@ -216,6 +256,16 @@ pub fn plan(config: &Config, od: &ObjectDictionary, drive: &DriveConfig) -> Resu
     for ((object, value), g) in gains.into_iter().zip(crate::gains::table::GAIN_OBJECTS) {
         debug_assert_eq!(object, g.object);
         params.push(Param { object, value, what: g.what });
+    }
+    if config.control.strategy == Strategy::HostCascade {
+        // The drives' speed PI is the paper's inner loop here: no feedforward a drive may
+        // hold from an earlier tuning may add to it.
+        for (object, what) in [
+            (o::SPEED_VELOCITY_FF, "speed regulator velocity feedforward (off)"),
+            (o::SPEED_ACCELERATION_FF, "speed regulator acceleration feedforward (off)"),
+        ] {
+            params.push(Param { object, value: Value::Unsigned(0), what });
+        }
     }
     params.extend(after);
     for prm in &params {
@@ -264,6 +314,41 @@ mod tests {
         assert_eq!(p.pdos[0].cob_id.raw(), 0x182);
         assert_eq!(p.pdos[1].cob_id.raw(), 0x202);
         assert_eq!(p.disabled.len(), 6);
+    }
+
+    /// What decides how the actuator moves and stops is written, not left as the drive has
+    /// it: sensor and polarity, fault reaction, and the inputs (none enabled by default).
+    #[test]
+    fn the_plan_writes_the_sensor_the_inputs_and_the_reactions() {
+        let od = crate::od::epos2();
+        let get =
+            |p: &DrivePlan, i, s| p.params.iter().find(|x| x.object == ObjectIndex::new(i, s)).map(|x| x.value.clone());
+        let mut c = crate::config::builtin();
+        let p = plan(&c, &od, &c.drives[0]).unwrap();
+        assert_eq!(get(&p, 0x2210, 2), Some(Value::Unsigned(1)), "encoder with index");
+        assert_eq!(get(&p, 0x2210, 4), Some(Value::Unsigned(0)), "normal polarity");
+        assert_eq!(get(&p, 0x605E, 0), Some(Value::Signed(2)));
+        assert_eq!(get(&p, 0x6007, 0), Some(Value::Signed(1)));
+        for sub in [2, 3, 4] {
+            assert_eq!(get(&p, 0x2071, sub), Some(Value::Unsigned(0)), "0x2071:{sub}: no input function");
+        }
+        assert!((1..=10).all(|pin| get(&p, 0x2070, pin).is_none()), "no input routed");
+        assert_eq!(get(&p, 0x60F9, 4), None, "the speed feedforward is host_cascade's only");
+        c.mechanism.sensors.encoder = crate::config::Polarity::Inverted;
+        c.digital_inputs = vec![crate::config::DigitalInput {
+            pin: 6,
+            function: crate::config::InputFunction::NegativeLimitSwitch,
+            active_low: true,
+        }];
+        c.control.strategy = Strategy::HostCascade;
+        let p = plan(&c, &od, &c.drives[0]).unwrap();
+        assert_eq!(get(&p, 0x2210, 4), Some(Value::Unsigned(1)));
+        assert_eq!(get(&p, 0x2070, 6), Some(Value::Unsigned(0)), "input 6 feeds bit 0");
+        assert_eq!(get(&p, 0x2071, 2), Some(Value::Unsigned(1)));
+        assert_eq!(get(&p, 0x2071, 3), Some(Value::Unsigned(1)));
+        assert_eq!(get(&p, 0x2071, 4), Some(Value::Unsigned(1)));
+        assert_eq!(get(&p, 0x60F9, 4), Some(Value::Unsigned(0)));
+        assert_eq!(get(&p, 0x60F9, 5), Some(Value::Unsigned(0)));
     }
 
     #[test]

@@ -96,12 +96,8 @@ pub enum EdsErrorKind {
         "section looks like an object but is not one CiA 306 names (index 0001..FFFF, then nothing, subN, Name, Value or Denotation, as 1018sub1)"
     )]
     UnknownSection,
-    #[error("object {0:04X} has a section but is in none of the object lists")]
-    NotListed(u16),
     #[error("object {0:04X} is listed twice")]
     ListedTwice(u16),
-    #[error("list-count mismatch: SupportedObjects={declared} but {found} objects are listed")]
-    CountMismatch { declared: usize, found: usize },
     #[error("SubNumber says {declared} but {found} sub-object sections exist")]
     SubNumberMismatch { declared: usize, found: usize },
     #[error("LowLimit {low} is above HighLimit {high}")]
@@ -178,6 +174,10 @@ const OBJECT_KEYS: &[&str] = &[
     "Denotation",
 ];
 
+/// Data types CiA 301 leaves to manufacturers (0x0040-0x005F) and device profiles
+/// (0x0060-0x025F): structures whose layout the EDS does not give.
+const FOREIGN_TYPES: std::ops::RangeInclusive<u16> = 0x0040..=0x025F;
+
 /// Reads EDS or DCF text; `file` names it in errors; warnings go to the log.
 pub fn parse(text: &str, file: &str) -> Result<ObjectDictionary, EdsError> {
     parse_checked(text, file).map(log_warnings)
@@ -196,6 +196,17 @@ pub fn parse_checked(text: &str, file: &str) -> Result<Loaded, EdsError> {
         EdsError { file: file.to_string(), line, section: None, key: None, kind: EdsErrorKind::Syntax(e) }
     })?;
     let reader = Reader { file, ini: &ini, warnings: RefCell::new(Vec::new()) };
+    if let Some(&first) = ini.hash_comments.first() {
+        reader.warnings.borrow_mut().push(EdsWarning {
+            file: file.to_string(),
+            line: first,
+            section: None,
+            message: format!(
+                "{} line(s) start with '#', this one first: read as comments, as Python's INI reader does (CiA 306 comments start with ';')",
+                ini.hash_comments.len()
+            ),
+        });
+    }
     let od = reader.read()?;
     Ok(Loaded { od, warnings: reader.warnings.into_inner() })
 }
@@ -264,28 +275,51 @@ impl<'a> Reader<'a> {
     fn read(&self) -> Result<ObjectDictionary, EdsError> {
         let listed = self.object_lists()?;
         let mut subs: HashMap<u16, Vec<(u8, &IniSection)>> = HashMap::new();
+        // Objects with a section but in no list: real vendor files have them (python-canopen's
+        // e35.eds has 0x2FFF, its sample.eds 0x1400). The section is the object; the lists
+        // are CiA 306's index of them. Read, with a warning.
+        let mut unlisted: Vec<u16> = Vec::new();
         for section in &self.ini.sections {
             match classify(&section.name) {
                 None => return Err(self.err(section, None, EdsErrorKind::UnknownSection)),
                 Some(SectionName::Foreign) => self.warn_foreign(section),
-                Some(
-                    SectionName::Object(index) | SectionName::CompactNames(index) | SectionName::CompactValues(index),
-                ) if !listed.contains_key(&index) => {
-                    return Err(self.err(section, None, EdsErrorKind::NotListed(index)));
+                Some(SectionName::Object(index)) if !listed.contains_key(&index) => {
+                    self.warn(
+                        section,
+                        section.line,
+                        format!(
+                            "object {index:04X} has a section but is in none of the object lists: read all the same"
+                        ),
+                    );
+                    unlisted.push(index);
+                }
+                Some(SectionName::CompactNames(index) | SectionName::CompactValues(index))
+                    if !listed.contains_key(&index) && self.ini.section(&format!("{index:04X}")).is_none() =>
+                {
+                    return Err(self.err(section, None, EdsErrorKind::MissingSection(format!("{index:04X}"))));
                 }
                 Some(SectionName::Sub(index, sub)) => subs.entry(index).or_default().push((sub, section)),
                 _ => {}
             }
         }
         let mut objects = BTreeMap::new();
+        for index in unlisted {
+            let section = self.ini.section(&format!("{index:04X}")).expect("classified from it");
+            let object = self.object(index, section, subs.remove(&index).unwrap_or_default())?;
+            objects.insert(index, object);
+        }
         for (&index, &(list_section, list_key)) in &listed {
             let Some(section) = self.ini.section(&format!("{index:04X}")) else {
+                // Listed, but never described (python-canopen's e35.eds lists 0x6505):
+                // there is nothing to read; said, not refused.
                 let list = self.ini.section(list_section).expect("listed from it");
-                return Err(self.err(
+                let line = list.get(list_key).map_or(list.line, |e| e.line);
+                self.warn(
                     list,
-                    Some(list_key.as_str()),
-                    EdsErrorKind::MissingSection(format!("{index:04X}")),
-                ));
+                    line,
+                    format!("object {index:04X} is listed but has no [{index:04X}] section: not in the dictionary"),
+                );
+                continue;
             };
             let object = self.object(index, section, subs.remove(&index).unwrap_or_default())?;
             objects.insert(index, object);
@@ -410,11 +444,17 @@ impl<'a> Reader<'a> {
                 found += 1;
             }
             if found != declared {
-                return Err(self.err(
+                // Real vendor files have this (python-canopen's e35.eds: 105 declared, 104
+                // listed). The entries are what names the objects; every listed one must
+                // still have its section and every section its entry, so nothing is lost.
+                let line = section.get("SupportedObjects").map_or(section.line, |e| e.line);
+                self.warn(
                     section,
-                    Some("SupportedObjects"),
-                    EdsErrorKind::CountMismatch { declared, found },
-                ));
+                    line,
+                    format!(
+                        "list-count mismatch: SupportedObjects={declared} but {found} objects are listed; the {found} listed are read"
+                    ),
+                );
             }
         }
         Ok(listed)
@@ -473,9 +513,16 @@ impl<'a> Reader<'a> {
 
     fn check_keys(&self, section: &IniSection) -> Result<(), EdsError> {
         for e in &section.entries {
-            if !OBJECT_KEYS.iter().any(|k| k.eq_ignore_ascii_case(&e.key)) {
-                return Err(self.err(section, Some(&e.key), EdsErrorKind::UnknownKey));
+            if OBJECT_KEYS.iter().any(|k| k.eq_ignore_ascii_case(&e.key)) {
+                continue;
             }
+            // python-canopen reads these three of its own (its sample.eds has them).
+            if ["Factor", "Description", "Unit"].iter().any(|k| k.eq_ignore_ascii_case(&e.key)) {
+                let message = format!("{}: python-canopen's own key, not CiA 306: skipped", e.key);
+                self.warn(section, e.line, message);
+                continue;
+            }
+            return Err(self.err(section, Some(&e.key), EdsErrorKind::UnknownKey));
         }
         Ok(())
     }
@@ -512,22 +559,39 @@ impl<'a> Reader<'a> {
                 };
                 if let Some(n) = self.integer(section, "CompactSubObj")?.filter(|&n| n > 0) {
                     entries = self.compact(index, section, &name, n)?;
-                } else if let Some(declared) = self.integer(section, "SubNumber")? {
+                } else {
                     subs.sort_by_key(|(s, _)| *s);
-                    if declared as usize != subs.len() {
-                        return Err(self.err(
+                    match self.integer(section, "SubNumber")? {
+                        // python-canopen's sample.eds says 7 and has 3: the sections
+                        // are the entries, so those are read, with a warning.
+                        Some(declared) if declared as usize != subs.len() => {
+                            let line = section.get("SubNumber").map_or(section.line, |e| e.line);
+                            self.warn(
+                                section,
+                                line,
+                                format!(
+                                    "SubNumber says {declared} but {} sub-object sections exist: those are read",
+                                    subs.len()
+                                ),
+                            );
+                        }
+                        Some(_) => {}
+                        // python-canopen's sample.eds has an ARRAY with neither: read
+                        // what sections it has (none there), as python-canopen does.
+                        None => self.warn(
                             section,
-                            Some("SubNumber"),
-                            EdsErrorKind::SubNumberMismatch { declared: declared.max(0) as usize, found: subs.len() },
-                        ));
+                            section.line,
+                            format!(
+                                "{label} without SubNumber or CompactSubObj: its {} sub-object section(s) read",
+                                subs.len()
+                            ),
+                        ),
                     }
                     for (sub, s) in subs {
                         self.check_keys(s)?;
                         let sub_name = self.required(s, "ParameterName")?.to_string();
                         entries.insert(sub, self.entry(ObjectIndex::new(index, sub), s, &sub_name, false)?);
                     }
-                } else {
-                    return Err(self.err(section, None, EdsErrorKind::NoSubObjects(label)));
                 }
             }
         }
@@ -541,8 +605,30 @@ impl<'a> Reader<'a> {
         self.required(section, "DataType")?;
         let code = self.integer(section, "DataType")?.expect("present");
         let code16 = u16::try_from(code).unwrap_or(u16::MAX);
-        DataType::from_code(code16)
-            .ok_or_else(|| self.err(section, Some("DataType"), EdsErrorKind::UnknownDataType(code16)))
+        if let Some(t) = DataType::from_code(code16) {
+            return Ok(t);
+        }
+        if FOREIGN_TYPES.contains(&code16) {
+            let line = section.get("DataType").map_or(section.line, |e| e.line);
+            self.warn(
+                section,
+                line,
+                format!(
+                    "DataType 0x{code16:04X} is a manufacturer's or a device profile's structure: read as DOMAIN (bytes), its DefaultValue and limits not read; morphd never writes it"
+                ),
+            );
+            return Ok(DataType::Domain);
+        }
+        Err(self.err(section, Some("DataType"), EdsErrorKind::UnknownDataType(code16)))
+    }
+
+    /// Whether the section's DataType is one `data_type` read as DOMAIN.
+    fn foreign_type(&self, section: &IniSection) -> bool {
+        section
+            .get("DataType")
+            .and_then(|e| parse_integer(&e.value).ok())
+            .and_then(|c| u16::try_from(c).ok())
+            .is_some_and(|c| FOREIGN_TYPES.contains(&c))
     }
 
     fn access(&self, section: &IniSection) -> Result<Access, EdsError> {
@@ -601,7 +687,12 @@ impl<'a> Reader<'a> {
         let data_type = self.data_type(section, domain)?;
         let access = self.access(section)?;
         let pdo_mappable = self.pdo_mapping(section)?;
-        let default = self.value_expr(section, "DefaultValue", data_type)?;
+        if self.foreign_type(section) {
+            let name = name.to_string();
+            let (default, low, high, parameter_value) = (None, None, None, None);
+            return Ok(Entry { index, name, data_type, access, default, pdo_mappable, low, high, parameter_value });
+        }
+        let default = self.domain_default(section, data_type)?;
         let parameter_value = self.value_expr(section, "ParameterValue", data_type)?;
         // Limits may be relative to the node id ($NODEID+0x180, CANopenNode's COB-IDs);
         // two of the same kind are ordered by their values (the node id adds to both).
@@ -664,6 +755,19 @@ impl<'a> Reader<'a> {
             }
         }
         Ok(entry)
+    }
+
+    /// The DefaultValue; a DOMAIN's that is not hexadecimal bytes (python-canopen's
+    /// datatypes.eds has "@ABCD") is left out with a warning: a domain's default is never
+    /// written by morphd, and CiA 306 gives it no other form.
+    fn domain_default(&self, section: &IniSection, data_type: DataType) -> Result<Option<ValueExpr>, EdsError> {
+        match self.value_expr(section, "DefaultValue", data_type) {
+            Err(e) if data_type == DataType::Domain && matches!(e.kind, EdsErrorKind::BadValue(_)) => {
+                self.warn(section, e.line, format!("DefaultValue of a DOMAIN not read: {}", e.kind));
+                Ok(None)
+            }
+            other => other,
+        }
     }
 
     /// CompactSubObj=n: sub 0 holds n, subs 1..n share the object's type, access and mapping.

@@ -34,6 +34,10 @@ impl IniSection {
 pub struct IniFile {
     pub sections: Vec<IniSection>,
     by_name: HashMap<String, usize>,
+    /// Lines that start with `#`: CiA 306 comments start with `;`, but vendor files use
+    /// `#` too (python-canopen's e35.eds comments keys out so), and Python's INI reader
+    /// takes both. Read as comments; the EDS reader warns about them.
+    pub hash_comments: Vec<usize>,
 }
 
 /// A line that is not INI (its line is in the variant; the messages leave it to the
@@ -57,6 +61,10 @@ impl IniFile {
             let line = i + 1;
             let t = raw.trim();
             if t.is_empty() || t.starts_with(';') {
+                continue;
+            }
+            if t.starts_with('#') {
+                file.hash_comments.push(line);
                 continue;
             }
             if let Some(name) = t.strip_prefix('[').and_then(|r| r.strip_suffix(']')) {

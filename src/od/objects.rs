@@ -40,8 +40,8 @@ pub const PDO_INHIBIT: u8 = 3;
 pub const CONTROLWORD: ObjectIndex = at(0x6040, 0);
 /// Abort connection option code (CiA 402): what the drive does when it loses its master
 /// (the consumer heartbeat 0x1016 times out): 0 nothing, 1 fault, 2 disable voltage, 3
-/// quick stop. ASSUMPTION: an EPOS2 has it as INTEGER16 rw, default 1, range 0..3 (maxon's
-/// EDS was not at hand: `od/epos2.eds` has it from CiA 402).
+/// quick stop. INTEGER16 rw as in maxon's EPOS2 EDS, which gives no default and no range:
+/// ASSUMPTION default 1 and range 0..3 (CiA 402's) in `od/epos2.eds`.
 pub const ABORT_CONNECTION_OPTION: ObjectIndex = at(0x6007, 0);
 /// Home offset: what a homing moves after it found its reference. Method 35 finds none;
 /// morphd writes 0 so that it cannot move whatever an EPOS2 does with it.
@@ -49,9 +49,12 @@ pub const HOME_OFFSET: ObjectIndex = at(0x607C, 0);
 /// Supported drive modes (bits: 0 profile position, 2 profile velocity, 5 homing, 6
 /// interpolated position; 16-20 maxon's position, velocity, current, master encoder and
 /// step/direction modes). ASSUMPTION: `od/epos2.eds` has 0x001F0065 from that list;
-/// maxon's EDS was not at hand to compare.
+/// maxon's EDS has the object (UNSIGNED32 ro) without a value.
 pub const SUPPORTED_DRIVE_MODES: ObjectIndex = at(0x6502, 0);
 pub const STATUSWORD: ObjectIndex = at(0x6041, 0);
+/// Fault reaction option code (CiA 402): how a drive stops when it faults; an EPOS2's
+/// default is 2 (slow down on the quick stop ramp), INTEGER16 rw in maxon's EDS.
+pub const FAULT_REACTION_OPTION: ObjectIndex = at(0x605E, 0);
 pub const MODES_OF_OPERATION: ObjectIndex = at(0x6060, 0);
 pub const MODES_OF_OPERATION_DISPLAY: ObjectIndex = at(0x6061, 0);
 pub const POSITION_DEMAND: ObjectIndex = at(0x6062, 0);
@@ -85,6 +88,11 @@ pub const MOTOR_DATA: u16 = 0x6410;
 pub const CURRENT_GAINS: u16 = 0x60F6;
 pub const SPEED_GAINS: u16 = 0x60F9;
 pub const POSITION_GAINS: u16 = 0x60FB;
+/// The speed regulator's velocity and acceleration feedforward (UNSIGNED16): used in the
+/// velocity modes only, so by `host_cascade`, which writes them 0 (the paper's speed PI
+/// has none).
+pub const SPEED_VELOCITY_FF: ObjectIndex = at(SPEED_GAINS, 4);
+pub const SPEED_ACCELERATION_FF: ObjectIndex = at(SPEED_GAINS, 5);
 
 // maxon EPOS2 (manufacturer area).
 pub const CURRENT_SETTING: ObjectIndex = at(0x2030, 0);
@@ -95,7 +103,22 @@ pub const HOME_POSITION: ObjectIndex = at(0x2081, 0);
 pub const FOLLOWING_ERROR_ACTUAL: ObjectIndex = at(0x20F4, 0);
 pub const ENCODER_PULSES: ObjectIndex = at(0x2210, 1);
 pub const POSITION_SENSOR_TYPE: ObjectIndex = at(0x2210, 2);
+/// Bit 0 inverts the encoder's counting direction, bit 1 the Hall sensors' (ASSUMPTION:
+/// the bit meanings are from maxon's firmware documentation as cited publicly; the
+/// object, UNSIGNED16 rw default 0, is in maxon's EDS).
+pub const POSITION_SENSOR_POLARITY: ObjectIndex = at(0x2210, 4);
 pub const SENSOR_CONFIGURATION: u16 = 0x2210;
+/// Software and hardware version (0x2003:01/02), read by `morphd scan`.
+pub const VERSION: u16 = 0x2003;
+/// 0x2070:n (n = 1..=10): the functionality digital input n feeds (its bit number in
+/// 0x2071).
+pub const DIGITAL_INPUT_CONFIGURATION: u16 = 0x2070;
+pub const DIGITAL_INPUT_PINS: u8 = 10;
+/// 0x2071:02 which functionalities are enabled, :03 which are active low, :04 which are
+/// executed (a limit switch faults the drive, quick stop stops it) rather than only shown.
+pub const DIGITAL_INPUT_MASK: ObjectIndex = at(0x2071, 2);
+pub const DIGITAL_INPUT_POLARITY: ObjectIndex = at(0x2071, 3);
+pub const DIGITAL_INPUT_EXECUTION_MASK: ObjectIndex = at(0x2071, 4);
 
 #[cfg(test)]
 mod tests {
@@ -150,6 +173,20 @@ mod tests {
             FOLLOWING_ERROR_ACTUAL,
             ENCODER_PULSES,
             POSITION_SENSOR_TYPE,
+            POSITION_SENSOR_POLARITY,
+            SPEED_VELOCITY_FF,
+            SPEED_ACCELERATION_FF,
+            FAULT_REACTION_OPTION,
+            ABORT_CONNECTION_OPTION,
+            HOME_OFFSET,
+            SUPPORTED_DRIVE_MODES,
+            DIGITAL_INPUT_MASK,
+            DIGITAL_INPUT_POLARITY,
+            DIGITAL_INPUT_EXECUTION_MASK,
+            at(DIGITAL_INPUT_CONFIGURATION, 1),
+            at(DIGITAL_INPUT_CONFIGURATION, DIGITAL_INPUT_PINS),
+            at(VERSION, 1),
+            at(VERSION, 2),
         ];
         for o in named {
             assert!(od.entry(o).is_some(), "{o} is not in od/epos2.eds");

@@ -175,15 +175,33 @@ impl Drive {
     fn load_gains(&mut self, s: &Store) {
         self.axis.set_gains(DriveGains::from_store(s));
         self.axis.current_limit_a = s.unsigned(OUTPUT_CURRENT_LIMIT) as f64 / 1000.0;
+        // The encoder polarity (0x2210:04 bit 0; written with the power stage off only).
+        // ASSUMPTION: the position actual value stays where it was when it changes.
+        let inverted = s.unsigned(o::POSITION_SENSOR_POLARITY) & 1 != 0;
+        if inverted != self.axis.encoder_polarity_inverted {
+            let actual = self.axis.encoder_count() - self.encoder_zero;
+            self.axis.encoder_polarity_inverted = inverted;
+            self.encoder_zero = self.axis.encoder_count() - actual;
+        }
     }
 
+    /// A fault: a drive with power on runs its fault reaction (0x605E, `cycle`) from where
+    /// the motor is and as fast as it turns; one with power off is in fault at once.
     pub fn raise(&mut self, code: u16, manufacturer: [u8; 5]) {
         if matches!(self.state, State::Fault | State::FaultReactionActive) {
             return;
         }
         self.fault = Some(code);
-        self.state = State::FaultReactionActive;
         self.raised.push(Raised { code, manufacturer });
+        if matches!(self.state, State::OperationEnabled | State::QuickStopActive) {
+            self.state = State::FaultReactionActive;
+            self.demand = self.actual_counts();
+            self.demand_velocity = self.axis.measured_speed_rad_s / self.rad_per_count();
+            self.demand_acceleration = 0.0;
+        } else {
+            self.state = State::Fault;
+            self.moving = false;
+        }
     }
 
     fn enter_operation(&mut self) {
@@ -322,8 +340,23 @@ impl Drive {
         let qs_decel = self.rpm_to_counts_s(s.unsigned(o::QUICK_STOP_DECELERATION) as f64);
         match self.state {
             State::FaultReactionActive => {
+                // The fault reaction option (CiA 402): 1 the profile deceleration, 2 the
+                // quick stop deceleration (an EPOS2's default), else (0) power off at
+                // once. ASSUMPTION: an EPOS2 brakes along these ramps from the measured
+                // speed and then switches its power stage off (maxon's text not at hand).
+                let ramp = match s.signed(o::FAULT_REACTION_OPTION) {
+                    1 => Some(decel),
+                    2 => Some(qs_decel),
+                    _ => None,
+                };
+                if let Some(ramp) = ramp
+                    && !self.brake(ramp)
+                {
+                    return self.publish(s, mode);
+                }
                 self.state = State::Fault;
                 self.moving = false;
+                self.target = self.demand;
             }
             State::QuickStopActive => {
                 if !self.brake(qs_decel) {
@@ -467,7 +500,15 @@ impl Drive {
         }
         let r = self.rad_per_count();
         let mode = s.signed(MODE) as i8;
-        if self.state == State::OperationEnabled || self.state == State::QuickStopActive {
+        let braking = matches!(self.state, State::QuickStopActive | State::FaultReactionActive);
+        if self.state == State::FaultReactionActive && mode == MODE_CURRENT {
+            // A fault reaction in current mode brakes on the velocity regulator.
+            return Setpoint::Velocity {
+                demand_rad_s: self.demand_velocity * r,
+                acceleration_rad_s2: self.demand_acceleration * r,
+            };
+        }
+        if self.state == State::OperationEnabled || braking {
             if matches!(mode, MODE_PROFILE_VELOCITY | MODE_VELOCITY) {
                 return Setpoint::Velocity {
                     demand_rad_s: self.demand_velocity * r,

@@ -103,8 +103,10 @@ fn limit_that_does_not_fit_the_type_is_refused_not_truncated() {
 
 #[test]
 fn unknown_data_type_is_an_error() {
-    let e = err_of(&one_var("DataType=0x0042\nAccessType=rw\n"));
-    assert_eq!(e.kind, EdsErrorKind::UnknownDataType(0x42));
+    // 0x000E and 0x0030 are reserved by CiA 301 (0x0040 and above: `FOREIGN_TYPES`).
+    let e = err_of(&one_var("DataType=0x0030\nAccessType=rw\n"));
+    assert_eq!(e.kind, EdsErrorKind::UnknownDataType(0x30));
+    assert!(matches!(err_of(&one_var("DataType=0x000E\nAccessType=rw\n")).kind, EdsErrorKind::UnknownDataType(0xE)));
     assert_eq!(e.key.as_deref(), Some("DataType"));
 }
 
@@ -132,25 +134,13 @@ fn other_refusals() {
 
 #[test]
 fn structure_errors() {
-    // Listed but no section.
-    let e = err_of(&header(&[0x2000]));
-    assert!(matches!(e.kind, EdsErrorKind::MissingSection(_)), "{e}");
-    // A section that no list names.
+    // SubNumber on an ARRAY with neither sub sections nor CompactSubObj is still read
+    // (empty); a sub section whose object has no section is an error.
     let e = err_of(&format!(
-        "{}\n[2001]\nParameterName=x\nDataType=0x0005\nAccessType=ro\n",
+        "{}[2001sub0]\nParameterName=x\nDataType=0x0005\nAccessType=ro\n",
         one_var("DataType=0x0005\nAccessType=ro\n")
     ));
-    assert_eq!(e.kind, EdsErrorKind::NotListed(0x2001));
-    // SubNumber disagrees with the sub sections.
-    let text = format!(
-        "{}[2000]\nParameterName=R\nObjectType=0x9\nSubNumber=3\n[2000sub0]\nParameterName=n\nDataType=0x0005\nAccessType=ro\n",
-        header(&[0x2000])
-    );
-    assert!(matches!(err_of(&text).kind, EdsErrorKind::SubNumberMismatch { declared: 3, found: 1 }));
-    // Count in the list disagrees.
-    let text =
-        "[OptionalObjects]\nSupportedObjects=2\n1=0x2000\n[2000]\nParameterName=x\nDataType=0x0005\nAccessType=ro\n";
-    assert!(matches!(err_of(text).kind, EdsErrorKind::CountMismatch { declared: 2, found: 1 }));
+    assert!(matches!(e.kind, EdsErrorKind::MissingSection(ref s) if s == "2001"), "{e}");
     // Not INI at all.
     let e = err_of("[OptionalObjects]\nthis is not ini\n");
     assert_eq!(e.line, 2);
@@ -158,11 +148,6 @@ fn structure_errors() {
     let e = err_of(&format!("{}[2000sub]\nParameterName=x\n", one_var("DataType=0x0005\nAccessType=ro\n")));
     assert_eq!(e.kind, EdsErrorKind::UnknownSection);
     assert_eq!(e.section.as_deref(), Some("2000sub"));
-    // More entries than SupportedObjects says: a count mismatch, in those words.
-    let text = "[OptionalObjects]\nSupportedObjects=1\n1=0x2000\n2=0x2001\n";
-    let e = err_of(text);
-    assert!(matches!(e.kind, EdsErrorKind::CountMismatch { declared: 1, found: 2 }), "{e}");
-    assert!(e.to_string().contains("list-count mismatch: SupportedObjects=1 but 2"), "{e}");
 }
 
 fn loaded(text: &str) -> Loaded {
@@ -390,4 +375,39 @@ fn lelys_dummy_usage_object_lists_and_a_unicode_text_default_load_and_round_trip
         back.od.entry(ObjectIndex::new(0x2000, 0)).unwrap().parameter_value.as_ref().unwrap().value,
         values[&ObjectIndex::new(0x2000, 0)]
     );
+}
+
+/// What real files get wrong and loses nothing is read, each with a warning on its line:
+/// list counts and lists that miss objects or name absent ones (python-canopen's e35.eds,
+/// sample.eds), SubNumber against the sections, '#' comments, a manufacturer's data type,
+/// a DOMAIN default that is not hex, python-canopen's own keys.
+#[test]
+fn what_real_files_get_wrong_is_read_with_a_warning() {
+    let var = |index: u16, body: &str| format!("[{index:04X}]\nParameterName=v\nObjectType=0x7\n{body}");
+    let text = format!(
+        "[OptionalObjects]\nSupportedObjects=3\n1=0x2000\n2=0x2005\n#commented=1\n{}{}{}{}[2004]\nParameterName=r\nObjectType=0x9\nSubNumber=7\n[2004sub0]\nParameterName=n\nDataType=0x0005\nAccessType=ro\n",
+        var(0x2000, "DataType=0x0005\nAccessType=ro\nFactor=0.1\n"),
+        var(0x2001, "DataType=0x0040\nAccessType=rw\nDefaultValue=0x0\nLowLimit=3\nHighLimit=1\n"),
+        var(0x2002, "DataType=0x000F\nAccessType=rw\nDefaultValue=@ABCD\n"),
+        var(0x2003, "DataType=0x0007\nAccessType=rw\n"),
+    );
+    let l = loaded(&text);
+    for index in [0x2000, 0x2001, 0x2002, 0x2003, 0x2004] {
+        assert!(l.od.object(index).is_some(), "0x{index:04X}");
+    }
+    assert!(l.od.object(0x2005).is_none(), "listed, never described");
+    assert_eq!(l.od.entry(ObjectIndex::new(0x2001, 0)).unwrap().data_type, DataType::Domain);
+    assert_eq!(l.od.entry(ObjectIndex::new(0x2002, 0)).unwrap().default, None);
+    let said = |what: &str| l.warnings.iter().find(|w| w.message.contains(what)).map(|w| w.line);
+    assert_eq!(said("start with '#'"), Some(5));
+    assert_eq!(said("SupportedObjects=3 but 2"), Some(2));
+    assert_eq!(said("0x2005").or(said("2005 is listed")), Some(4));
+    assert!(said("python-canopen's own key").is_some(), "{:?}", l.warnings);
+    assert!(said("DataType 0x0040 is a manufacturer's").is_some(), "{:?}", l.warnings);
+    assert!(said("DefaultValue of a DOMAIN not read").is_some(), "{:?}", l.warnings);
+    assert!(said("object 2001 has a section but is in none").is_some(), "{:?}", l.warnings);
+    assert!(said("SubNumber says 7 but 1").is_some(), "{:?}", l.warnings);
+    // A key that is no one's is still refused.
+    let e = err_of(&one_var("DataType=0x0005\nAccessType=ro\nDefualtValue=1\n"));
+    assert_eq!(e.kind, EdsErrorKind::UnknownKey);
 }

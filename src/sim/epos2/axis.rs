@@ -51,6 +51,11 @@ pub struct Axis {
     /// The speed the drive measured in the last period (count difference / 1 ms).
     pub measured_speed_rad_s: f64,
     physics_steps: usize,
+    /// The encoder is wired to count against the motor's positive direction (a fact of
+    /// the simulated rig, `[sim] encoder_reversed`).
+    pub encoder_wired_reversed: bool,
+    /// 0x2210:04 bit 0 as the drive applies it: the count's sign turned.
+    pub encoder_polarity_inverted: bool,
 }
 
 impl Axis {
@@ -70,6 +75,8 @@ impl Axis {
             current_demand_a: 0.0,
             measured_speed_rad_s: 0.0,
             physics_steps,
+            encoder_wired_reversed: false,
+            encoder_polarity_inverted: false,
         }
     }
 
@@ -87,10 +94,12 @@ impl Axis {
         self.rad_per_count
     }
 
-    /// The encoder's count of the motor angle (quantised; an incremental encoder counts
-    /// whole edges).
+    /// The encoder's count of the motor angle as the drive sees it (quantised: an
+    /// incremental encoder counts whole edges), against the motor's direction when the
+    /// wiring and the polarity setting disagree.
     pub fn encoder_count(&self) -> i64 {
-        (self.physics.motion.angle_rad / self.rad_per_count).floor() as i64
+        let sign = if self.encoder_wired_reversed == self.encoder_polarity_inverted { 1.0 } else { -1.0 };
+        (sign * self.physics.motion.angle_rad / self.rad_per_count).floor() as i64
     }
 
     /// Clears every regulator's memory (on enable, on a change of structure).

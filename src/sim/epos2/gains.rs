@@ -1,10 +1,9 @@
 //! The regulator gains a simulated EPOS2 applies, in SI, read from its dictionary and
 //! converted with the drive's own factor table (`Factors::EPOS2`).
 
-use crate::canopen::ObjectIndex;
 use crate::gains::table::{GAIN_OBJECTS, GainObject, factor_of};
 use crate::gains::{Factors, Loop, Term};
-use crate::od::objects::SPEED_GAINS;
+use crate::od::objects::{SPEED_ACCELERATION_FF, SPEED_VELOCITY_FF};
 use crate::sim::store::Store;
 
 /// Current PI (0x60F6).
@@ -63,11 +62,10 @@ impl DriveGains {
             };
             *slot = si;
         }
-        // The speed regulator's feedforwards are not in the gain map: morphd does not
-        // write them.
-        let ff = |sub| s.signed(ObjectIndex::new(SPEED_GAINS, sub)) as f64;
-        g.velocity.velocity_ff_a_s_per_rad = ff(4) * f.position_velocity_ff;
-        g.velocity.acceleration_ff_a_s2_per_rad = ff(5) * f.position_acceleration_ff;
+        // The speed regulator's feedforwards are not in the gain map: morphd writes them
+        // 0 in `host_cascade` (the only strategy that runs this regulator).
+        g.velocity.velocity_ff_a_s_per_rad = s.signed(SPEED_VELOCITY_FF) as f64 * f.position_velocity_ff;
+        g.velocity.acceleration_ff_a_s2_per_rad = s.signed(SPEED_ACCELERATION_FF) as f64 * f.position_acceleration_ff;
         g
     }
 }

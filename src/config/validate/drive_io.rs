@@ -1,0 +1,89 @@
+//! Stage two for the sensors (`[mechanism]`) and the digital inputs (`[[digital_inputs]]`).
+
+use toml::Spanned;
+
+use super::super::drive_io::{DigitalInput, InputFunction, Polarity, PositionSensor, Sensors};
+use super::super::raw::{RawDigitalInput, RawMechanism};
+use super::{R, Validator};
+use crate::canopen::NodeId;
+use crate::od::objects::DIGITAL_INPUT_PINS;
+
+impl Validator<'_> {
+    fn polarity(&self, v: Option<&Spanned<String>>, key: &str) -> R<Polarity> {
+        let Some(v) = v else { return Ok(Polarity::Normal) };
+        Polarity::parse(v.get_ref())
+            .ok_or_else(|| self.err(v, key, format!("{:?} is not accepted: \"normal\" or \"inverted\"", v.get_ref())))
+    }
+
+    pub(super) fn sensors(&self, m: &RawMechanism) -> R<Sensors> {
+        let position_sensor = match &m.position_sensor {
+            None => PositionSensor::EncoderWithIndex,
+            Some(v) => PositionSensor::parse(v.get_ref()).ok_or_else(|| {
+                self.err(
+                    v,
+                    "mechanism.position_sensor",
+                    format!("{:?} is not accepted: {}", v.get_ref(), PositionSensor::NAMES),
+                )
+            })?,
+        };
+        Ok(Sensors {
+            position_sensor,
+            encoder: self.polarity(m.encoder_polarity.as_ref(), "mechanism.encoder_polarity")?,
+            hall: self.polarity(m.hall_polarity.as_ref(), "mechanism.hall_polarity")?,
+        })
+    }
+
+    pub(super) fn encoder_reversed(&self, raw: Option<&Spanned<Vec<Spanned<i64>>>>) -> R<Vec<NodeId>> {
+        let Some(raw) = raw else { return Ok(Vec::new()) };
+        raw.get_ref()
+            .iter()
+            .map(|v| {
+                let n = self.int_in(v, "sim.encoder_reversed", 1, 127, "(a node id)")?;
+                Ok(NodeId::new(u8::try_from(n).expect("1..=127")).expect("1..=127"))
+            })
+            .collect()
+    }
+
+    pub(super) fn digital_inputs(&self, raw: Option<&Spanned<Vec<RawDigitalInput>>>) -> R<Vec<DigitalInput>> {
+        let Some(raw) = raw else { return Ok(Vec::new()) };
+        let mut out: Vec<DigitalInput> = Vec::new();
+        for (i, r) in raw.get_ref().iter().enumerate() {
+            let key = |k: &str| format!("digital_inputs[{i}].{k}");
+            let pin = self.int_in(&r.pin, &key("pin"), 1, i64::from(DIGITAL_INPUT_PINS), "(an EPOS2 input)")?;
+            let pin = u8::try_from(pin).expect("1..=10");
+            let function = InputFunction::parse(r.function.get_ref()).ok_or_else(|| {
+                self.err(
+                    &r.function,
+                    &key("function"),
+                    format!("{:?} is not accepted: {}", r.function.get_ref(), InputFunction::NAMES),
+                )
+            })?;
+            let active_low = match &r.active {
+                None => false,
+                Some(v) => match v.get_ref().as_str() {
+                    "high" => false,
+                    "low" => true,
+                    other => {
+                        return Err(self.err(
+                            v,
+                            &key("active"),
+                            format!("{other:?} is not accepted: \"high\" or \"low\""),
+                        ));
+                    }
+                },
+            };
+            if let Some(j) = out.iter().position(|d| d.pin == pin) {
+                return Err(self.err(&r.pin, &key("pin"), format!("input {pin} is already digital_inputs[{j}]'s")));
+            }
+            if let Some(j) = out.iter().position(|d| d.function == function) {
+                return Err(self.err(
+                    &r.function,
+                    &key("function"),
+                    format!("{} is already digital_inputs[{j}]'s (one input per function)", function.name()),
+                ));
+            }
+            out.push(DigitalInput { pin, function, active_low });
+        }
+        Ok(out)
+    }
+}
