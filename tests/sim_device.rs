@@ -521,3 +521,33 @@ async fn the_encoder_polarity_must_match_its_wiring() {
         }
     }
 }
+
+/// A stray high level on input 6 (maxon's routing: the negative limit switch) does
+/// nothing while 0x2071 enables and executes no function, as commissioning leaves it by
+/// default; once the limit switch is enabled and executed, it faults the enabled drive
+/// with 0xFF06. An executed quick stop input (routed to bit 5) stops it.
+#[tokio::test(start_paused = true)]
+async fn digital_inputs_act_only_when_0x2071_enables_and_executes_their_function() {
+    for (mask, route_pin_6, want_fault, want_state) in [
+        (0x0000u64, None, None, State::OperationEnabled),
+        (0x0001, None, Some(0xFF06), State::Fault),
+        (0x0020, Some(5), None, State::SwitchOnDisabled),
+    ] {
+        let r = rig();
+        let h = &r.h;
+        r.sim.inject(N, Fault::Input { pin: 6, high: true });
+        if let Some(bit) = route_pin_6 {
+            w16(h, o(0x2070, 6), bit).await.unwrap();
+        }
+        for sub in [2, 4] {
+            w16(h, o(0x2071, sub), mask).await.unwrap();
+        }
+        controlword(h, 0x06).await;
+        controlword(h, 0x07).await;
+        controlword(h, 0x0F).await;
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let snap = r.sim.snapshot(N).await.unwrap();
+        assert_eq!((snap.fault, snap.state), (want_fault, want_state), "mask 0x{mask:04X}");
+        assert_eq!(u(h, o(0x2071, 1), DataType::Unsigned16).await, mask, "the functionality state, masked");
+    }
+}

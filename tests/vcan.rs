@@ -654,6 +654,19 @@ fn a_second_master_is_refused_while_the_service_holds_the_interface() {
 /// matches right after `commission` and sends no SDO download meanwhile (candump), then
 /// names the node and object python-canopen changed behind morphd's back (exit 3); and
 /// `run --no-commission` keeps every drive disabled, naming that object.
+/// `verify --json`'s differences as (node, object).
+fn differences(v: &serde_json::Value) -> Vec<(u64, String)> {
+    v["drives"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|d| {
+            let node = d["node"].as_u64().unwrap();
+            d["differences"].as_array().unwrap().iter().map(move |x| (node, x["object"].as_str().unwrap().to_string()))
+        })
+        .collect()
+}
+
 #[test]
 fn verify_scan_and_a_run_without_commissioning_against_a_drive_changed_behind_morphds_back() {
     let python = std::env::var("MORPHD_PYTHON").expect("MORPHD_PYTHON (scripts/vcan-test.sh makes one)");
@@ -709,15 +722,7 @@ fn verify_scan_and_a_run_without_commissioning_against_a_drive_changed_behind_mo
     let o = morphd(&["verify", "--bus", &iface(), "--json"]);
     assert_eq!(o.status.code(), Some(3), "{}\n{}", text(&o.stdout), text(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let differences: Vec<(u64, String)> = v["drives"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .flat_map(|d| {
-            d["differences"].as_array().unwrap().iter().map(|x| (d["node"].as_u64().unwrap(), x["object"].to_string()))
-        })
-        .collect();
-    assert_eq!(differences, vec![(3, "\"0x60F9:01\"".to_string())], "{v}");
+    assert_eq!(differences(&v), vec![(3, "0x60F9:01".to_string())], "{v}");
     // A run that does not commission verifies first: nothing enabled, the object named.
     let (run, addr) = start_run(&["--no-commission"], dir.path());
     let s = wait_json(&addr, 30, |s| s["mode"] == "estop" && drive(s, 3)["fault"].is_string());
@@ -729,4 +734,69 @@ fn verify_scan_and_a_run_without_commissioning_against_a_drive_changed_behind_mo
     assert_eq!(drive(&s, 3)["nmt"], "pre_operational", "the unverified drive is not even started: {s}");
     signal(&run, "TERM");
     drop(stranger);
+}
+
+/// Issue 21's "done when" with drives we did not write: python-canopen LocalNodes on
+/// od/epos2.eds stand in for the four drives, beside a stranger. `scan --json` lists all
+/// five and marks the stranger; `verify` exits 0 right after `commission`, and the
+/// LocalNodes' own write log shows no SDO download while it runs; a value changed behind
+/// morphd's back makes it exit 3 naming that node and object.
+#[test]
+fn verify_with_python_canopen_local_nodes_as_the_drives() {
+    let python = std::env::var("MORPHD_PYTHON").expect("MORPHD_PYTHON (scripts/vcan-test.sh makes one)");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let peer = root.join("tests/peer/local_drives.py");
+    let eds = root.join("od/epos2.eds");
+    let mut nodes =
+        spawn(&python, &[peer.to_str().unwrap(), &iface(), eds.to_str().unwrap(), "300", "1,2,3,4", "9"], dir.path());
+    // The peer's log, read on a thread of its own: "download NODE INDEX SUB" per write.
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let stdout = nodes.0.stdout.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let first = rx.recv_timeout(Duration::from_secs(30)).expect("the LocalNodes start");
+    assert_eq!(first, "serving");
+    let downloads = |rx: &std::sync::mpsc::Receiver<String>| -> Vec<String> {
+        std::thread::sleep(Duration::from_millis(500));
+        rx.try_iter().filter(|l| l.starts_with("download")).collect()
+    };
+    let o = morphd(&["scan", "--bus", &iface(), "--json", "--timeout-ms", "3000"]);
+    assert!(o.status.success(), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    let found: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let status: Vec<(u64, &str)> = found
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| (n["node"].as_u64().unwrap(), n["status"].as_str().unwrap()))
+        .collect();
+    assert_eq!(
+        status,
+        vec![(1, "configured"), (2, "configured"), (3, "configured"), (4, "configured"), (9, "unexpected")],
+        "{found}"
+    );
+    assert_eq!(found[0]["nmt"], "pre-operational", "from the LocalNode's heartbeat: {found}");
+    assert!(downloads(&rx).is_empty(), "scan writes nothing");
+    let o = morphd(&["commission", "--bus", &iface()]);
+    assert!(o.status.success(), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    let written = downloads(&rx);
+    for node in 1..=4 {
+        assert!(written.iter().any(|l| l.starts_with(&format!("download {node} 60FB 01"))), "{written:?}");
+    }
+    let o = morphd(&["verify", "--bus", &iface()]);
+    assert_eq!(o.status.code(), Some(0), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    assert_eq!(downloads(&rx), Vec::<String>::new(), "no SDO download during verify, by the LocalNodes' own log");
+    foreign_master(&["2", "write", "2210", "4", "1"]);
+    assert_eq!(downloads(&rx), vec!["download 2 2210 04".to_string()], "the change behind morphd's back");
+    let o = morphd(&["verify", "--bus", &iface(), "--json"]);
+    assert_eq!(o.status.code(), Some(3), "{}\n{}", text(&o.stdout), text(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(differences(&v), vec![(2, "0x2210:04".to_string())], "{v}");
+    assert!(downloads(&rx).is_empty(), "verify wrote nothing");
+    drop(nodes);
 }

@@ -20,7 +20,7 @@ pub struct SimArgs {
     #[arg(long, value_delimiter = ',', value_parser = super::bus_arg::parse_node)]
     pub nodes: Vec<NodeId>,
     /// Inject a fault at start, as NODE:FAULT (e.g. 2:drop-sdo:3, 1:abort:0x60F9:1:0x06090031,
-    /// 3:no-heartbeat, 4:emcy:0x8611, 1:jam, 2:delay-sdo:50). Repeatable.
+    /// 3:no-heartbeat, 4:emcy:0x8611, 1:jam, 2:delay-sdo:50, 3:input:6:high). Repeatable.
     #[arg(long, value_name = "NODE:FAULT")]
     pub fault: Vec<String>,
 }

@@ -33,6 +33,12 @@ pub enum Fault {
     Reboot,
     /// Lock (true) or free (false) the mechanism.
     Jam(bool),
+    /// Put digital input `pin` (1..=10) at a high (true) or low (false) level: a switch,
+    /// or a stray signal on a loose wire.
+    Input {
+        pin: u8,
+        high: bool,
+    },
 }
 
 /// The faults in force.
@@ -83,9 +89,16 @@ impl Fault {
                 manufacturer: [0; 5],
             },
             ["jam"] => Fault::Jam(true),
+            ["input", pin, level @ ("high" | "low")] => Fault::Input {
+                pin: u8::try_from(int(pin)?)
+                    .ok()
+                    .filter(|p| (1..=crate::od::objects::DIGITAL_INPUT_PINS).contains(p))
+                    .ok_or_else(|| format!("fault {s:?}: an EPOS2's inputs are 1..=10"))?,
+                high: *level == "high",
+            },
             _ => {
                 return Err(format!(
-                    "unknown fault {s:?}; accepted: drop-sdo:N, delay-sdo:MS, abort:CODE, abort:INDEX:SUB:CODE, no-heartbeat, emcy:CODE, jam"
+                    "unknown fault {s:?}; accepted: drop-sdo:N, delay-sdo:MS, abort:CODE, abort:INDEX:SUB:CODE, no-heartbeat, emcy:CODE, jam, input:PIN:high|low"
                 ));
             }
         })
@@ -107,5 +120,8 @@ mod tests {
         assert_eq!(Fault::parse("emcy:0x8611"), Ok(Fault::Emcy { code: 0x8611, manufacturer: [0; 5] }));
         assert!(Fault::parse("explode").unwrap_err().contains("accepted"));
         assert!(Fault::parse("drop-sdo:-1").is_err());
+        assert_eq!(Fault::parse("input:6:high"), Ok(Fault::Input { pin: 6, high: true }));
+        assert!(Fault::parse("input:11:high").unwrap_err().contains("1..=10"));
+        assert!(Fault::parse("input:6:on").unwrap_err().contains("input:PIN:high|low"));
     }
 }

@@ -116,6 +116,7 @@ pub const DIGITAL_INPUT_CONFIGURATION: u16 = 0x2070;
 pub const DIGITAL_INPUT_PINS: u8 = 10;
 /// 0x2071:02 which functionalities are enabled, :03 which are active low, :04 which are
 /// executed (a limit switch faults the drive, quick stop stops it) rather than only shown.
+pub const DIGITAL_INPUT_STATE: ObjectIndex = at(0x2071, 1);
 pub const DIGITAL_INPUT_MASK: ObjectIndex = at(0x2071, 2);
 pub const DIGITAL_INPUT_POLARITY: ObjectIndex = at(0x2071, 3);
 pub const DIGITAL_INPUT_EXECUTION_MASK: ObjectIndex = at(0x2071, 4);
@@ -180,6 +181,7 @@ mod tests {
             ABORT_CONNECTION_OPTION,
             HOME_OFFSET,
             SUPPORTED_DRIVE_MODES,
+            DIGITAL_INPUT_STATE,
             DIGITAL_INPUT_MASK,
             DIGITAL_INPUT_POLARITY,
             DIGITAL_INPUT_EXECUTION_MASK,

@@ -101,6 +101,8 @@ pub struct Drive {
     pub remote: bool,
     /// A homing attained since power-on (statusword bit 15 on an EPOS2).
     referenced: bool,
+    /// The electrical level of digital inputs 1..=10 (bit n-1 high), kept over a reboot.
+    input_levels: u16,
 }
 
 impl Drive {
@@ -127,7 +129,14 @@ impl Drive {
             set_points_taken: 0,
             remote: false,
             referenced: false,
+            input_levels: 0,
         }
+    }
+
+    /// Digital input `pin` (1..=10) goes to a high or low level.
+    pub fn set_input(&mut self, pin: u8, high: bool) {
+        let bit = 1u16 << (pin - 1);
+        self.input_levels = if high { self.input_levels | bit } else { self.input_levels & !bit };
     }
 
     /// The master was lost and 0x6007 is not "fault": 2 disable voltage (power off at
@@ -149,7 +158,9 @@ impl Drive {
     pub fn reboot(&mut self) {
         let mut axis = self.axis.clone();
         axis.reset_regulators();
+        let levels = self.input_levels;
         *self = Drive::new(axis, self.counts_per_rev as u32);
+        self.input_levels = levels;
     }
 
     fn rad_per_count(&self) -> f64 {
@@ -328,10 +339,45 @@ impl Drive {
         self.demand += self.demand_velocity * CYCLE_S;
     }
 
+    /// The digital input functionalities (0x2070, 0x2071): each input feeds the
+    /// functionality 0x2070:n names, active at the level 0x2071:03 says; 0x2071:02 masks
+    /// the state (0x2071:01) and 0x2071:04 says which act. An acting limit switch faults
+    /// a drive whose power stage is on (0xFF06, 0xFF07), an acting quick stop input stops
+    /// one in operation. ASSUMPTION: that reading of maxon's masks (their text not at
+    /// hand); drive enable (bit 4) and the home switch (bit 2, unused by method 35) are not
+    /// simulated.
+    fn digital_inputs(&mut self, s: &mut Store) {
+        let polarity = s.unsigned(o::DIGITAL_INPUT_POLARITY);
+        let mut state = 0u64;
+        for pin in 1..=o::DIGITAL_INPUT_PINS {
+            let function = s.unsigned(ObjectIndex::new(o::DIGITAL_INPUT_CONFIGURATION, pin));
+            if function > 15 {
+                continue;
+            }
+            let bit = 1u64 << function;
+            let high = self.input_levels & (1 << (pin - 1)) != 0;
+            if high != (polarity & bit != 0) {
+                state |= bit;
+            }
+        }
+        let state = state & s.unsigned(o::DIGITAL_INPUT_MASK);
+        s.set(o::DIGITAL_INPUT_STATE, Value::Unsigned(state));
+        let acting = state & s.unsigned(o::DIGITAL_INPUT_EXECUTION_MASK);
+        let powered = matches!(self.state, State::OperationEnabled | State::QuickStopActive);
+        if acting & 0b01 != 0 && powered {
+            self.raise(codes::NEGATIVE_LIMIT_SWITCH, [0; 5]);
+        } else if acting & 0b10 != 0 && powered {
+            self.raise(codes::POSITIVE_LIMIT_SWITCH, [0; 5]);
+        } else if acting & (1 << 5) != 0 && self.state == State::OperationEnabled {
+            self.state = State::QuickStopActive;
+        }
+    }
+
     /// One application cycle (1 ms): motion profile, supervision, then the process
     /// values and statusword written back to the dictionary.
     pub fn cycle(&mut self, s: &mut Store) {
         self.load_gains(s);
+        self.digital_inputs(s);
         let mode = s.signed(MODE) as i8;
         s.set(MODE_DISPLAY, Value::Signed(i64::from(mode)));
         let v_max = self.rpm_to_counts_s(s.unsigned(o::PROFILE_VELOCITY) as f64);

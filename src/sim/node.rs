@@ -267,6 +267,7 @@ impl SimNode {
             }
             Fault::Reboot => self.reboot(now),
             Fault::Jam(on) => self.drive.axis.physics.locked = on,
+            Fault::Input { pin, high } => self.drive.set_input(pin, high),
         }
     }
 
