@@ -194,3 +194,46 @@ async fn run_without_commissioning_on_drives_that_match_starts_as_before() {
     assert_eq!(s.mode, Mode::Manual);
     assert!(s.events.iter().any(|e| e.message.starts_with("every drive verified against the commissioning plan")));
 }
+
+/// Commissioning writes what decides how the actuator moves and stops, and verify checks
+/// it: the sensor polarity, the fault reaction, the lost-master reaction, the inputs.
+#[tokio::test(start_paused = true)]
+async fn commissioning_writes_and_verify_checks_the_sensor_the_reactions_and_the_inputs() {
+    let (h, _sims) = rig(&[1, 2, 3, 4]);
+    let mut config = morphd::config::builtin();
+    config.mechanism.sensors.encoder = morphd::config::Polarity::Inverted;
+    config.supervision.drive_on_master_lost = morphd::config::MasterLost::QuickStop;
+    config.digital_inputs = vec![morphd::config::DigitalInput {
+        pin: 5,
+        function: morphd::config::InputFunction::PositiveLimitSwitch,
+        active_low: true,
+    }];
+    let od = Arc::new(morphd::od::epos2());
+    let at = ObjectIndex::new;
+    let read = |node, index, sub, t| {
+        let h = h.clone();
+        async move { h.read(n(node), at(index, sub), t).await.unwrap().as_i128().unwrap() }
+    };
+    // A fresh drive has maxon's defaults: functions enabled 0xE3C7, executed 0x0008.
+    assert_eq!(read(2, 0x2071, 2, DataType::Unsigned16).await, 0xE3C7);
+    let report = commission(&h, &config, &od, &Options::default(), &[]).await.unwrap();
+    assert!(report.all_ok(), "{report}");
+    for node in 1..=4 {
+        assert_eq!(read(node, 0x2210, 4, DataType::Unsigned16).await, 1, "encoder inverted");
+        assert_eq!(read(node, 0x605E, 0, DataType::Integer16).await, 2, "fault reaction: quick stop ramp");
+        assert_eq!(read(node, 0x6007, 0, DataType::Integer16).await, 3, "lost master: quick stop");
+        assert_eq!(read(node, 0x2070, 5, DataType::Unsigned16).await, 1, "input 5: positive limit switch");
+        for sub in [2, 3, 4] {
+            assert_eq!(read(node, 0x2071, sub, DataType::Unsigned16).await, 0b10, "0x2071:{sub}");
+        }
+    }
+    assert!(verify(&h, &config, &od, &[]).await.unwrap().all_match());
+    // The same drives against the default configuration: the polarity, the reaction and
+    // the inputs differ, each named.
+    let default = morphd::config::builtin();
+    let v = verify(&h, &default, &od, &[n(1)]).await.unwrap();
+    let objects: Vec<String> = v.drives[0].differences.iter().map(|d| d.object.to_string()).collect();
+    for o in ["0x2210:04", "0x6007:00", "0x2071:02", "0x2071:03", "0x2071:04"] {
+        assert!(objects.iter().any(|x| x == o), "{o} not in {objects:?}");
+    }
+}

@@ -109,6 +109,11 @@ impl SimNode {
             mm_per_count: config.mechanism.travel_mm_per_rev / f64::from(config.mechanism.encoder_counts_per_rev),
             consumer_last: None,
         };
+        // The rig's switches are wired as the configuration says, and not pressed: each
+        // configured input at its inactive level (`input:PIN:high|low` changes that).
+        for input in &config.digital_inputs {
+            n.drive.set_input(input.pin, input.active_low);
+        }
         n.boot(now);
         n
     }

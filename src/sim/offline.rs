@@ -177,8 +177,15 @@ pub fn run_epos2(
     let host = config.control.strategy == Strategy::HostCascade;
     store.set(drive::MODE, Value::Signed(i64::from(crate::drive_plan::mode_of(config.control.strategy))));
     let counts_per_rev = config.mechanism.encoder_counts_per_rev;
-    let axis = Axis::new(Plant::from_config(config), config.sim.time_step.as_secs_f64(), counts_per_rev);
+    let mut axis = Axis::new(Plant::from_config(config), config.sim.time_step.as_secs_f64(), counts_per_rev);
+    // This rig is wired as the configuration says: the encoder counts the way its polarity
+    // setting expects, and every configured input stands at its inactive level. The gain
+    // check judges the loops, not the wiring (`morphd verify` and a first move do that).
+    axis.encoder_wired_reversed = config.mechanism.sensors.encoder == crate::config::Polarity::Inverted;
     let mut d = Drive::new(axis, counts_per_rev);
+    for input in &config.digital_inputs {
+        d.set_input(input.pin, input.active_low);
+    }
     for word in [cw::SHUTDOWN, cw::SWITCH_ON_CMD, cw::ENABLE_OPERATION_CMD] {
         d.on_controlword(word, &store);
         d.cycle(&mut store);
