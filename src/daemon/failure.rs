@@ -20,6 +20,10 @@ pub enum ProcedureError {
     Sdo { node: NodeId, error: RequestError },
     #[error("node {node}: after re-referencing its position reads {actual} counts, not the {wanted} given")]
     Reference { node: NodeId, wanted: i32, actual: i64 },
+    #[error(
+        "node {node}: the E-stop's quick stop, delivered first by the reset, is not confirmed (statusword 0x{statusword:04X}): nothing was enabled"
+    )]
+    StopNotConfirmed { node: NodeId, statusword: u16 },
 }
 
 /// Every drive's error of a procedure run on all of them.

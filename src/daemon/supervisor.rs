@@ -198,7 +198,28 @@ async fn run_job(h: BusHandle, config: Arc<Config>, od: Arc<ObjectDictionary>, j
             let report = commission(&h, &config, &od, &Options::default(), &nodes).await.map_err(JobFailure::Plan)?;
             if report.all_ok() { Ok(()) } else { Err(JobFailure::Commissioning(Box::new(report))) }
         }
-        Job::Reset { recommission, enable } => {
+        Job::Reset { recommission, enable, stop_first } => {
+            if !stop_first.is_empty() {
+                let h2 = h.clone();
+                procedures::on_all(&stop_first, move |n| {
+                    let h = h2.clone();
+                    async move {
+                        // A node another master put in NMT stopped serves no SDO.
+                        h.nmt(NmtCommand::PreOperational, Some(n))
+                            .await
+                            .map_err(|error| ProcedureError::Sdo { node: n, error })?;
+                        let statusword = quick_stop_by_sdo(h, n).await?;
+                        // Stopping (quick stop active) or off counts, as for the core's own stops.
+                        use crate::cia402::State;
+                        if matches!(State::from_statusword(statusword), State::SwitchedOn | State::OperationEnabled) {
+                            return Err(ProcedureError::StopNotConfirmed { node: n, statusword });
+                        }
+                        Ok(())
+                    }
+                })
+                .await
+                .map_err(JobFailure::Procedure)?;
+            }
             if !recommission.is_empty() {
                 let report =
                     commission(&h, &config, &od, &Options::default(), &recommission).await.map_err(JobFailure::Plan)?;

@@ -26,6 +26,9 @@ pub enum Op {
     Home(i8),
     /// Read the statusword; the task's result is it.
     ReadStatusword,
+    /// The statusword read last shows the drive stopping or off, else the task fails (a
+    /// reset's delivery of a stop still in flight, as the supervisor's).
+    StopConfirmed,
 }
 
 #[derive(Debug)]
@@ -105,6 +108,14 @@ impl Task {
                     Some(Op::ReadStatusword) => {
                         self.cur = Some(Cur::Read);
                         self.request(m, SdoRequest::Upload(STATUSWORD), now);
+                    }
+                    Some(Op::StopConfirmed) => {
+                        let statusword = self.word.unwrap_or(0);
+                        let state = morphd::cia402::State::from_statusword(statusword);
+                        if matches!(state, morphd::cia402::State::SwitchedOn | morphd::cia402::State::OperationEnabled)
+                        {
+                            return Some(Err(ProcedureError::StopNotConfirmed { node: self.node, statusword }));
+                        }
                     }
                 },
                 Some(Cur::Enable { m: machine, mut writes, .. }) => {

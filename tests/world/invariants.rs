@@ -306,8 +306,11 @@ impl Checker {
                 // the handshake cannot tell from the drive's own (it sees no SYNC
                 // numbers): a set-point may be lost on that drive. A known limit.
                 self.stats.lost_to_foreign += k as u64;
-            } else if k > 0 {
-                let skipped = self.open[0].targets.clone();
+            } else if let Some(skipped) = self.open[..k].iter().find(|ob| !matches(ob)) {
+                // One before it with the same targets is taken with it (world seed 672:
+                // flight cases 29 and 2 are both [0, 0, 0, 0] mm, 20 ms apart; the core sends
+                // the second as nothing new).
+                let skipped = skipped.targets.clone();
                 let taken = self.open[k].targets.clone();
                 self.fail(
                     w,
@@ -315,9 +318,12 @@ impl Checker {
                 );
             }
             let newest = k + 1 == self.open.len();
+            // An earlier one with the same targets was taken with it: this one may still
+            // be waiting in the core, as one the drives held when it came.
+            let same_before = self.open[..k].iter().any(matches);
             let ob = self.open.remove(k);
             // Taken while the drives already held it: perhaps still waiting in the core.
-            self.held_taken = if ob.held { self.held_taken + 1 } else { 0 };
+            self.held_taken = if ob.held || same_before { self.held_taken + 1 } else { 0 };
             self.open.drain(..k);
             if newest {
                 let wrong: Vec<String> = status

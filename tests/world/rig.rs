@@ -397,10 +397,23 @@ impl World {
             Job::Recommission(nodes) => {
                 nodes.into_iter().map(|n| Task::new(n, self.commission_ops(index(n)))).collect()
             }
-            Job::Reset { recommission, enable } => enable
+            Job::Reset { recommission, enable, stop_first } => enable
                 .into_iter()
                 .map(|n| {
-                    let mut ops = if recommission.contains(&n) { self.commission_ops(index(n)) } else { Vec::new() };
+                    // The stop still in flight first, on this drive's own task (the
+                    // supervisor delivers all of them before anything else; per drive is
+                    // what the invariants need: its stop lands before its enable).
+                    let mut ops = Vec::new();
+                    if stop_first.contains(&n) {
+                        let word = morphd::cia402::controlword::QUICK_STOP_CMD;
+                        ops.push(Op::Nmt(NmtCommand::PreOperational));
+                        ops.push(Op::Write(objects::CONTROLWORD, word.to_le_bytes().to_vec()));
+                        ops.push(Op::ReadStatusword);
+                        ops.push(Op::StopConfirmed);
+                    }
+                    if recommission.contains(&n) {
+                        ops.extend(self.commission_ops(index(n)));
+                    }
                     ops.push(Op::Nmt(NmtCommand::Start));
                     for (o, v, t) in morphd::daemon::procedures::restore_writes(mode) {
                         ops.push(Op::Write(o, v.to_bytes(t).unwrap()));

@@ -69,7 +69,15 @@ impl Core {
             Request::Estop => unreachable!("taken above"),
             Request::Reset => {
                 let recommission: Vec<NodeId> = std::mem::take(&mut self.needs_commission).into_iter().collect();
-                self.start(Job::Reset { recommission, enable: self.all_nodes() });
+                // The stops still in flight go with the reset, delivered before it enables
+                // anything; the core sends no more of its own to those drives.
+                let mut stop_first = Vec::new();
+                for d in &mut self.drives {
+                    if d.stopping.take().is_some() {
+                        stop_first.push(d.node);
+                    }
+                }
+                self.start(Job::Reset { recommission, enable: self.all_nodes(), stop_first });
                 Ok(Admitted::Started)
             }
             _ if mode == Mode::Estop => Err(Refusal::InEstop),

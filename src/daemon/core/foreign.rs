@@ -42,6 +42,11 @@ impl Core {
         if !self.supervising() || self.host() || !self.handshake.ready() || self.pending.is_some() {
             return;
         }
+        if self.unreferenced.contains(&d.node) {
+            // Its position's zero is not known (a reboot, a failed homing): no target to
+            // stand at.
+            return;
+        }
         let cpm = self.config.mechanism.counts_per_mm();
         let window_mm = f64::from(self.config.profile.position_window_counts.max(1)) / cpm;
         if let (Some(p), true) = (d.position_mm, d.target_reached && self.handshake.acked(i) && powered) {

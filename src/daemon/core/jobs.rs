@@ -16,8 +16,13 @@ use crate::daemon::status::Mode;
 pub enum Job {
     /// Homing (method 35) on these drives.
     Homing(Vec<NodeId>),
-    /// Commission `recommission` again (they rebooted), then bring up `enable`.
-    Reset { recommission: Vec<NodeId>, enable: Vec<NodeId> },
+    /// Commission `recommission` again (they rebooted), then bring up `enable`. First, the
+    /// drives in `stop_first` (a stop was sent to them and not yet seen to land when the
+    /// reset was accepted) get it by SDO, after an NMT pre-operational: a reset never
+    /// overtakes a stop (world seed 199: a reset 4 ms after an E-stop found a drive that
+    /// another master had put in NMT stopped, deaf to the stop RPDO, still enabled, and
+    /// took it as enabled again).
+    Reset { recommission: Vec<NodeId>, enable: Vec<NodeId>, stop_first: Vec<NodeId> },
     /// Commission these again and leave them disabled (after a bus outage): the
     /// operator's reset enables them.
     Recommission(Vec<NodeId>),
@@ -70,9 +75,25 @@ impl Core {
         let name = job.name();
         let failed = |failure| Refusal::Failed { job: name, failure };
         match (job, result) {
-            (Job::Homing(_), result) => {
+            (Job::Homing(nodes), result) => {
                 self.mode = Mode::Manual;
                 if let Err(failure) = result {
+                    // Which of them took its new zero before the failure is not known
+                    // (world seed 612: node 1's homing timed out, node 2's homed): each is
+                    // unreferenced, with no target to stand at, until homed again or
+                    // re-referenced; setpoints are refused until then.
+                    self.unreferenced.extend(nodes.iter().copied());
+                    self.desired = None;
+                    self.handshake.reset();
+                    for d in self.drives.iter_mut().filter(|d| nodes.contains(&d.node)) {
+                        d.setpoint_mm = None;
+                        d.target_mm = None;
+                        d.clear_trim();
+                    }
+                    let text = format!(
+                        "homing failed: which drives took their new zero is not known; they are unreferenced until homed again or re-referenced: {failure}"
+                    );
+                    self.note(Event::error(Kind::Job, text).nodes(&nodes).mode(Mode::Manual));
                     return Err(failed(failure));
                 }
                 self.desired = None;

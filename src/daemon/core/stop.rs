@@ -13,7 +13,7 @@ use crate::daemon::failure::ProcedureError;
 use crate::daemon::status::Mode;
 
 /// SDO quick stops a drive not seen stopping gets before morphd says it gave up.
-const SDO_STOP_ATTEMPTS: u8 = 5;
+pub(super) const SDO_STOP_ATTEMPTS: u8 = 5;
 
 /// Whether a drive in `state` has taken a quick stop: stopping (quick stop active) or
 /// out of the states a single controlword turns into torque (switched on, operation
@@ -142,6 +142,9 @@ impl Core {
         let node = self.drives[i].node;
         let Some((sent, attempts)) = self.drives[i].stopping else { return };
         if attempts >= SDO_STOP_ATTEMPTS {
+            // Given up: no longer in flight (a reset may be tried again), still shown as
+            // unconfirmed.
+            self.drives[i].stopping = None;
             let text = format!(
                 "node {node}: quick stop NOT confirmed after {attempts} SDO attempts: check the drive (its own watch of the master's heartbeat is the last stop)"
             );

@@ -489,17 +489,19 @@ fn estop_during_a_reset_keeps_the_rebooted_drive_marked_for_commissioning() {
     b.core.handle_event(MasterEvent::Heartbeat(HeartbeatEvent::BootUp(n(3))), b.t);
     assert_eq!(b.core.mode(), Mode::Estop, "a reboot is a fault: quick stop all");
     b.request(Request::Reset).unwrap();
-    assert!(
-        b.actions()
-            .contains(&Action::Start(Job::Reset { recommission: vec![n(3)], enable: vec![n(1), n(2), n(3), n(4)] }))
-    );
+    assert!(b.actions().contains(&Action::Start(Job::Reset {
+        recommission: vec![n(3)],
+        enable: vec![n(1), n(2), n(3), n(4)],
+        stop_first: vec![n(1), n(2), n(3), n(4)]
+    })));
     b.request(Request::Estop).unwrap();
     assert!(b.actions().contains(&Action::Cancel));
     b.request(Request::Reset).unwrap();
-    assert!(
-        b.actions()
-            .contains(&Action::Start(Job::Reset { recommission: vec![n(3)], enable: vec![n(1), n(2), n(3), n(4)] }))
-    );
+    assert!(b.actions().contains(&Action::Start(Job::Reset {
+        recommission: vec![n(3)],
+        enable: vec![n(1), n(2), n(3), n(4)],
+        stop_first: vec![n(1), n(2), n(3), n(4)]
+    })));
     // A failed re-commissioning keeps it marked too.
     let report = crate::daemon::commission_report::Report {
         drives: Vec::new(),
@@ -785,7 +787,15 @@ fn a_boot_up_of_a_node_that_is_not_a_drive_is_logged_not_queued_for_commissionin
     b.request(Request::Estop).unwrap();
     b.request(Request::Reset).unwrap();
     let started = b.actions().into_iter().find_map(|a| if let Action::Start(j) = a { Some(j) } else { None });
-    assert_eq!(started, Some(Job::Reset { recommission: vec![], enable: vec![n(1), n(2), n(3), n(4)] }));
+    // No drive was seen stopping: the reset delivers every stop before it enables.
+    assert_eq!(
+        started,
+        Some(Job::Reset {
+            recommission: vec![],
+            enable: vec![n(1), n(2), n(3), n(4)],
+            stop_first: vec![n(1), n(2), n(3), n(4)]
+        })
+    );
 }
 
 #[test]
@@ -940,7 +950,11 @@ fn a_bus_down_faults_every_drive_sends_nothing_and_the_return_stops_and_recommis
     assert_eq!(b.core.status().mode, Mode::Estop);
     assert_eq!(b.core.handle_job_done(Ok(()), b.t), Ok(()));
     assert_eq!(b.request(Request::Reset), Ok(Admitted::Started));
-    assert_eq!(b.actions(), vec![Action::Start(Job::Reset { recommission: vec![], enable: all })]);
+    assert_eq!(
+        b.actions(),
+        vec![Action::Start(Job::Reset { recommission: vec![], enable: all.clone(), stop_first: all })],
+        "the stops of the bus's return not seen to land: the reset delivers them first"
+    );
     assert_eq!(b.core.handle_job_done(Ok(()), b.t), Ok(()));
     assert!(matches!(b.request(Request::Setpoint(vec![0.1; 4])), Err(Refusal::NotReferenced { .. })));
 }
@@ -1136,4 +1150,33 @@ fn an_estop_is_one_warn_line_naming_every_drive_and_who_sent_it_and_a_refusal_is
     let e = events(&mut b);
     assert_eq!((e[0].kind, e[0].severity), (Kind::Refusal, Severity::Info), "{e:#?}");
     assert!(e[0].message.starts_with("set-point [0.1, 0.1, 0.1, 0.1] mm refused: in E-stop"), "{}", e[0].message);
+}
+
+/// A reset never overtakes a stop (world seed 199): drives not yet seen stopping when a
+/// reset is accepted get their stop from the reset, first; the core sends them no more.
+#[test]
+fn a_reset_right_after_an_estop_delivers_the_stops_not_yet_seen_first() {
+    let mut b = bench_with(|c| c.supervision.fault_reaction = FaultReaction::None);
+    let state = |node, state| MasterEvent::Heartbeat(HeartbeatEvent::State { node: n(node), state });
+    for k in 1..=4 {
+        b.core.handle_event(state(k, NmtState::Operational), b.t);
+        b.feedback(usize::from(k) - 1, ENABLED, 0.0, 0.0);
+    }
+    b.actions();
+    b.request(Request::Estop).unwrap();
+    b.actions();
+    // Drives 1-3 are seen stopping (quick stop active); node 4 says nothing.
+    for i in 0..3 {
+        b.feedback(i, 0x0217, 0.0, 0.0);
+    }
+    b.request(Request::Reset).unwrap();
+    let started = b.actions().into_iter().find_map(|a| if let Action::Start(j) = a { Some(j) } else { None });
+    assert_eq!(
+        started,
+        Some(Job::Reset { recommission: vec![], enable: vec![n(1), n(2), n(3), n(4)], stop_first: vec![n(4)] })
+    );
+    // A SYNC period later the core's own SDO fallback does not fire: the reset owns it.
+    b.t += Duration::from_millis(50);
+    b.feedback(0, 0x0217, 0.0, 0.0);
+    assert!(!b.actions().iter().any(|a| matches!(a, Action::QuickStopBySdo(_))));
 }
