@@ -164,3 +164,43 @@ fn bad_eds_named_by_the_config_is_reported() {
         assert!(err.contains("drive.eds:") && err.contains(needle), "{needle} not in {err}");
     }
 }
+
+/// Issue 22's four poorly damped position sets, each of which the profiled-move
+/// simulation passes (the feedforward does the work): a D so small the loop has 6.6 deg of
+/// phase margin, a D so large the loop is unstable at half the inertia, an I gain that
+/// leaves 34 deg and a peak sensitivity of 4, a P that leaves 23 deg. Each is refused by
+/// the sampled loop's margins, the reason named, and `commission --bus mem` writes none;
+/// today's default passes (`builtin_config_fits_and_exits_0_from_any_folder`).
+#[test]
+fn poorly_damped_position_sets_are_refused_by_the_loop_margins_and_not_commissioned() {
+    let dir = tempfile::tempdir().unwrap();
+    let default = "method = \"pole_placement\"\nbandwidth_rad_s = 60.0";
+    let sets = [
+        ("1.575", "31.5", "0.008", "nominal plant: phase margin 6.6 deg < 40 deg"),
+        ("1.575", "31.5", "0.06", "inertia x 0.5: does not settle (unstable)"),
+        ("1.575", "200", "0.026125", "nominal plant: peak sensitivity 4.15 > 2"),
+        ("4.0", "31.5", "0.026125", "nominal plant: phase margin 23.3 deg < 40 deg"),
+    ];
+    for (kp, ki, kd, reason) in sets {
+        let explicit = format!(
+            "method = \"explicit\"\nkp = {kp}\nki = {ki}\nkd = {kd}\nvelocity_ff = 0.000125\nacceleration_ff = 0.000146"
+        );
+        let cfg = config_with(dir.path(), default, &explicit);
+        let cfg = cfg.to_str().unwrap();
+        let out = morphd(&["gains", "--config", cfg]);
+        assert_eq!(out.status.code(), Some(5), "kd {kd}: {}", text(&out.stdout));
+        let err = text(&out.stderr);
+        assert!(err.contains(&format!("the gain check: position loop margins: {reason}")), "{reason} not in {err}");
+        assert!(
+            text(&out.stdout).contains("position  stable"),
+            "the profiled move alone passes: {}",
+            text(&out.stdout)
+        );
+        let out = morphd(&["commission", "--bus", "mem", "--config", cfg, "--json"]);
+        assert_ne!(out.status.code(), Some(0), "{}", text(&out.stdout));
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        for d in report["drives"].as_array().unwrap() {
+            assert_eq!(d["written"], 0, "kd {kd}: {d}");
+        }
+    }
+}

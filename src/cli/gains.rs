@@ -101,10 +101,38 @@ pub fn render_check(c: &crate::sim::check::GainCheck) -> String {
     if c.strategy == crate::config::Strategy::DrivePosition {
         out += "  speed     not used by this strategy (the speed regulator 0x60F9 runs in the velocity modes only)\n";
     }
+    if let Some(m) = &c.margins {
+        out += &render_margins(m);
+    }
     out += "sensitivity (assumptions the paper does not give, halved and doubled):\n";
     for s in &c.sensitivity {
         let verdict = if s.pass { "passes".to_string() } else { format!("FAILS: {}", s.failures.join("; ")) };
         out += &format!("  {} x{} ({}): {verdict}\n", s.assumption, s.factor, s.value);
+    }
+    out
+}
+
+/// The position loop's margins, a plant a line, with what they rest on.
+fn render_margins(m: &crate::sim::check::margins::MarginCheck) -> String {
+    let mut out = "position loop margins (the drive's sampled loop: PID at 1 ms, one sample late, on the current loop and the motor):\n".to_string();
+    let opt = |v: Option<f64>, digits: usize| v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"));
+    for p in &m.plants {
+        let g = &p.margins;
+        out += &format!(
+            "  {:<36} {}, crossover {} rad/s, phase margin {} deg, gain margin {}, peak sensitivity {:.2}: {}\n",
+            p.plant,
+            if g.stable { "stable" } else { "UNSTABLE" },
+            opt(g.crossover_rad_s, 0),
+            opt(g.phase_margin_deg, 1),
+            opt(g.gain_margin, 2),
+            g.peak_sensitivity,
+            if p.pass { "ok" } else { "FAILS" }
+        );
+    }
+    out +=
+        &format!("  standstill current ripple (one encoder count through K_D): {:.2} A pk-pk\n", m.standstill_ripple_a);
+    for a in &m.assumptions {
+        out += &format!("  rests on: {a}\n");
     }
     out
 }

@@ -24,6 +24,8 @@ pub struct Config {
     pub factors: Factors,
     /// `[gains] max_overshoot_pct`: the gain check refuses a larger step overshoot.
     pub max_overshoot_pct: f64,
+    /// `[gains]`'s limits on the sampled position loop's margins (`drive_position`).
+    pub loop_limits: LoopLimits,
     pub profile: Profile,
     pub supervision: Supervision,
     pub control: Control,
@@ -326,6 +328,34 @@ pub fn check_api_token(t: &str) -> Result<(), String> {
         return Err(format!("{n} characters: a token of at least {TOKEN_MIN_CHARS} characters is required"));
     }
     Ok(())
+}
+
+/// Limits the gain check holds the drive's sampled position loop to: at the nominal plant,
+/// and (weaker) with the inertia, the delay, the pitch or the skin changed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopLimits {
+    pub min_phase_margin_deg: f64,
+    pub min_gain_margin: f64,
+    pub max_peak_sensitivity: f64,
+    pub robust_min_phase_margin_deg: f64,
+    pub robust_min_gain_margin: f64,
+    pub robust_max_peak_sensitivity: f64,
+    /// The current's peak-to-peak from one encoder count of dither through K_D, A.
+    pub max_standstill_ripple_a: f64,
+}
+
+impl Default for LoopLimits {
+    fn default() -> Self {
+        LoopLimits {
+            min_phase_margin_deg: 40.0,
+            min_gain_margin: 2.0,
+            max_peak_sensitivity: 2.0,
+            robust_min_phase_margin_deg: 20.0,
+            robust_min_gain_margin: 1.5,
+            robust_max_peak_sensitivity: 4.0,
+            max_standstill_ripple_a: 1.0,
+        }
+    }
 }
 
 /// One actuator and its drive.

@@ -124,6 +124,13 @@ pub struct RawGains {
     pub factors: RawFactors,
     /// The gain check's limit on a step's overshoot, percent (default 10).
     pub max_overshoot_pct: Option<S<f64>>,
+    pub min_phase_margin_deg: Option<S<f64>>,
+    pub min_gain_margin: Option<S<f64>>,
+    pub max_peak_sensitivity: Option<S<f64>>,
+    pub robust_min_phase_margin_deg: Option<S<f64>>,
+    pub robust_min_gain_margin: Option<S<f64>>,
+    pub robust_max_peak_sensitivity: Option<S<f64>>,
+    pub max_standstill_ripple_a: Option<S<f64>>,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]

@@ -306,3 +306,16 @@ fn sensors_and_digital_inputs() {
     let e = parse(&same_function, "t", None).unwrap_err();
     assert_eq!(e.key, "digital_inputs[1].function");
 }
+
+#[test]
+fn loop_margin_limits_are_read_and_checked() {
+    let c = builtin();
+    assert_eq!(c.loop_limits, LoopLimits::default());
+    let e = bad(|t| t.replace("min_phase_margin_deg = 40.0", "min_phase_margin_deg = 120.0"));
+    assert_eq!(e.key, "gains.min_phase_margin_deg");
+    assert!(e.message.contains("accepted 0..=90 deg"), "{e}");
+    let e = bad(|t| t.replace("robust_min_gain_margin = 1.5", "robust_min_gain_margin = 0.5"));
+    assert_eq!(e.key, "gains.robust_min_gain_margin");
+    let c = parse(&WING_TOML.replace("max_peak_sensitivity = 2.0", "max_peak_sensitivity = 1.8"), "t", None).unwrap();
+    assert_eq!(c.loop_limits.max_peak_sensitivity, 1.8);
+}

@@ -130,6 +130,7 @@ impl Validator<'_> {
                 Some(v) => self.within(v, "gains.max_overshoot_pct", 0.0, 100.0, "%", "an overshoot limit")?,
                 None => 10.0,
             },
+            loop_limits: self.loop_limits(&raw.gains)?,
             profile: self.profile(&raw.profile)?,
             supervision,
             control: self.control(&raw.control)?,

@@ -138,7 +138,8 @@ impl LoopModel {
     /// The plant's zero-order-hold discretisation: states (current, angle, speed).
     fn zoh(&self) -> (M3, [f64; 3]) {
         let (wc, j) = (self.current_bandwidth, self.inertia);
-        let a: M3 = [[-wc, 0.0, 0.0], [0.0, 0.0, 1.0], [self.torque_constant / j, -self.stiffness / j, -self.friction / j]];
+        let a: M3 =
+            [[-wc, 0.0, 0.0], [0.0, 0.0, 1.0], [self.torque_constant / j, -self.stiffness / j, -self.friction / j]];
         let b = [wc, 0.0, 0.0];
         let mut m = [[0.0; 4]; 4];
         for i in 0..3 {
@@ -168,8 +169,9 @@ impl LoopModel {
             m.swap(col, pivot);
             for row in col + 1..3 {
                 let f = m[row][col].div(m[col][col]);
-                for k in col..4 {
-                    m[row][k] = m[row][k].sub(f.mul(m[col][k]));
+                let pivot_row = m[col];
+                for (v, p) in m[row].iter_mut().zip(pivot_row).skip(col) {
+                    *v = v.sub(f.mul(p));
                 }
             }
         }
@@ -211,7 +213,7 @@ impl LoopModel {
         let t = self.period_s;
         let steps = (30.0 / t).round() as usize;
         let tail = (5.0 / t).round() as usize;
-        let mut x = [0.0; 3];
+        let mut x = [0.0f64; 3];
         let mut sum = 0.0;
         let mut previous: Option<f64> = None;
         let mut pending = std::collections::VecDeque::from(vec![0.0; self.delay_samples as usize]);
@@ -258,8 +260,7 @@ impl LoopModel {
             last = a;
             phase.push((a + turns).to_degrees());
         }
-        let peak_sensitivity =
-            response.iter().map(|l| 1.0 / C64::real(1.0).add(*l).abs()).fold(0.0, f64::max);
+        let peak_sensitivity = response.iter().map(|l| 1.0 / C64::real(1.0).add(*l).abs()).fold(0.0, f64::max);
         let lerp = |i: usize, f0: f64, f1: f64| {
             let s = f0 / (f0 - f1);
             (grid[i].ln() + s * (grid[i + 1].ln() - grid[i].ln())).exp()
@@ -274,8 +275,10 @@ impl LoopModel {
             }
         }
         let wrap = |pm: f64| if pm > 180.0 { pm - 360.0 } else { pm };
-        let crossover_rad_s = crossovers.iter().map(|c| c.0).fold(None, |m: Option<f64>, w| Some(m.map_or(w, |m| m.max(w))));
-        let phase_margin_deg = crossovers.iter().map(|c| wrap(c.1)).fold(None, |m: Option<f64>, p| Some(m.map_or(p, |m| m.min(p))));
+        let crossover_rad_s =
+            crossovers.iter().map(|c| c.0).fold(None, |m: Option<f64>, w| Some(m.map_or(w, |m| m.max(w))));
+        let phase_margin_deg =
+            crossovers.iter().map(|c| wrap(c.1)).fold(None, |m: Option<f64>, p| Some(m.map_or(p, |m| m.min(p))));
         // Phase crossings of -180 (mod 360) above the highest gain crossover.
         let mut gain_margin: Option<f64> = None;
         let above = crossover_rad_s.unwrap_or(0.0);
@@ -289,6 +292,13 @@ impl LoopModel {
                 gain_margin = Some(gain_margin.map_or(gm, |g| g.min(gm)));
             }
         }
+        // At the Nyquist frequency L is real: negative there is a phase crossing too.
+        let at_nyquist = self.loop_with(&ad, &bd, nyquist);
+        if at_nyquist.re < 0.0 {
+            let gm = 1.0 / at_nyquist.abs();
+            gain_margin = Some(gain_margin.map_or(gm, |g| g.min(gm)));
+        }
+        let peak_sensitivity = peak_sensitivity.max(1.0 / C64::real(1.0).add(at_nyquist).abs());
         Margins { stable: self.settles(), crossover_rad_s, phase_margin_deg, gain_margin, peak_sensitivity }
     }
 }

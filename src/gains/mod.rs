@@ -2,6 +2,7 @@
 //! checked against the object dictionary. Pure: no I/O, no clock.
 
 pub mod imc;
+pub mod margins;
 pub mod table;
 
 /// The gain specification and factor types live a layer down, in `crate::model`, so

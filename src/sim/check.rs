@@ -101,17 +101,23 @@ pub struct GainCheck {
     pub strategy: Strategy,
     pub loops: Vec<LoopVerdict>,
     pub sensitivity: Vec<Sensitivity>,
+    /// `drive_position`: the margins of the drive's sampled position loop.
+    pub margins: Option<margins::MarginCheck>,
 }
 
 impl GainCheck {
-    /// The configured set passes (the sensitivity lines inform; they do not refuse).
+    /// The configured set passes: every loop's simulation and the position loop's margins
+    /// (the sensitivity lines inform; they do not refuse yet).
     pub fn pass(&self) -> bool {
-        self.loops.iter().all(LoopVerdict::pass)
+        self.loops.iter().all(LoopVerdict::pass) && self.margins.as_ref().is_none_or(|m| m.failures.is_empty())
     }
 
     /// Every failure, with its loop: for refusals and reports.
     pub fn failures(&self) -> Vec<String> {
-        self.loops.iter().flat_map(|l| l.failures.iter().map(move |f| format!("{} loop: {f}", l.loop_))).collect()
+        let loops = self.loops.iter().flat_map(|l| l.failures.iter().map(move |f| format!("{} loop: {f}", l.loop_)));
+        let margins =
+            self.margins.iter().flat_map(|m| m.failures.iter().map(|f| format!("position loop margins: {f}")));
+        loops.chain(margins).collect()
     }
 }
 
@@ -417,7 +423,12 @@ pub fn check(config: &Config, od: &Arc<ObjectDictionary>) -> Result<GainCheck, G
             sensitivity.push(sensitivity_line(name, factor, value, &c, od)?);
         }
     }
-    Ok(GainCheck { strategy: config.control.strategy, loops, sensitivity })
+    let margins = (config.control.strategy == Strategy::DrivePosition).then(|| {
+        let rows = gain_table(&config.gains.resolve(&config.motor), &config.factors, od);
+        rows.map(|rows| margins::check(config, &rows))
+    });
+    let margins = margins.transpose()?;
+    Ok(GainCheck { strategy: config.control.strategy, loops, sensitivity, margins })
 }
 
 fn sensitivity_line(
@@ -446,6 +457,8 @@ fn sensitivity_line(
     }
     Ok(Sensitivity { assumption, factor, value, pass: failures.is_empty(), failures })
 }
+
+pub mod margins;
 
 #[cfg(test)]
 mod tests;

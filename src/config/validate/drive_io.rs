@@ -3,7 +3,8 @@
 use toml::Spanned;
 
 use super::super::drive_io::{DigitalInput, InputFunction, Polarity, PositionSensor, Sensors};
-use super::super::raw::{RawDigitalInput, RawMechanism};
+use super::super::model::LoopLimits;
+use super::super::raw::{RawDigitalInput, RawGains, RawMechanism};
 use super::{R, Validator};
 use crate::canopen::NodeId;
 use crate::od::objects::DIGITAL_INPUT_PINS;
@@ -30,6 +31,65 @@ impl Validator<'_> {
             position_sensor,
             encoder: self.polarity(m.encoder_polarity.as_ref(), "mechanism.encoder_polarity")?,
             hall: self.polarity(m.hall_polarity.as_ref(), "mechanism.hall_polarity")?,
+        })
+    }
+
+    pub(super) fn loop_limits(&self, g: &RawGains) -> R<LoopLimits> {
+        let d = LoopLimits::default();
+        let get = |v: &Option<Spanned<f64>>, key: &str, default: f64, lo: f64, hi: f64, unit: &str| match v {
+            Some(v) => self.within(v, key, lo, hi, unit, "a loop margin limit"),
+            None => Ok(default),
+        };
+        Ok(LoopLimits {
+            min_phase_margin_deg: get(
+                &g.min_phase_margin_deg,
+                "gains.min_phase_margin_deg",
+                d.min_phase_margin_deg,
+                0.0,
+                90.0,
+                "deg",
+            )?,
+            min_gain_margin: get(&g.min_gain_margin, "gains.min_gain_margin", d.min_gain_margin, 1.0, 100.0, "")?,
+            max_peak_sensitivity: get(
+                &g.max_peak_sensitivity,
+                "gains.max_peak_sensitivity",
+                d.max_peak_sensitivity,
+                1.0,
+                100.0,
+                "",
+            )?,
+            robust_min_phase_margin_deg: get(
+                &g.robust_min_phase_margin_deg,
+                "gains.robust_min_phase_margin_deg",
+                d.robust_min_phase_margin_deg,
+                0.0,
+                90.0,
+                "deg",
+            )?,
+            robust_min_gain_margin: get(
+                &g.robust_min_gain_margin,
+                "gains.robust_min_gain_margin",
+                d.robust_min_gain_margin,
+                1.0,
+                100.0,
+                "",
+            )?,
+            robust_max_peak_sensitivity: get(
+                &g.robust_max_peak_sensitivity,
+                "gains.robust_max_peak_sensitivity",
+                d.robust_max_peak_sensitivity,
+                1.0,
+                100.0,
+                "",
+            )?,
+            max_standstill_ripple_a: get(
+                &g.max_standstill_ripple_a,
+                "gains.max_standstill_ripple_a",
+                d.max_standstill_ripple_a,
+                0.0,
+                100.0,
+                "A",
+            )?,
         })
     }
 
