@@ -204,3 +204,22 @@ fn poorly_damped_position_sets_are_refused_by_the_loop_margins_and_not_commissio
         }
     }
 }
+
+/// `[sim.plant]` is the simulated drives' truth; the gain check still runs the model, and
+/// `morphd gains` says what differs.
+#[test]
+fn gains_says_when_the_simulated_plant_is_not_the_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg =
+        config_with(dir.path(), "# [sim.plant]\n# inertia_kg_m2 = 5.95e-6", "[sim.plant]\ninertia_kg_m2 = 5.95e-6");
+    let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(
+        stdout.contains("true plant ([sim.plant]) is not this model: inertia_kg_m2: 0.0000035 -> 0.00000595"),
+        "{stdout}"
+    );
+    let out = morphd(&["gains", "--config", cfg.to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["true_plant_differs"].as_array().unwrap().len(), 1, "{v}");
+}

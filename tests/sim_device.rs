@@ -551,3 +551,28 @@ async fn digital_inputs_act_only_when_0x2071_enables_and_executes_their_function
         assert_eq!(u(h, o(0x2071, 1), DataType::Unsigned16).await, mask, "the functionality state, masked");
     }
 }
+
+/// `[sim.plant]`: the simulated drive's true pitch is not the model's. A move of 4096
+/// counts (1 mm by the model's 0.5 mm per revolution) moves the actuator 0.8 mm at the
+/// true 0.4 mm, and the LVDT reads the skin's (the linkage's divider) share of that.
+#[tokio::test(start_paused = true)]
+async fn the_true_plant_moves_the_skin_by_its_own_pitch() {
+    let mut config = morphd::config::builtin();
+    config.sim.plant.travel_mm_per_rev = Some(0.4);
+    let r = rig_with(&config);
+    let h = &r.h;
+    wing_gains(h).await;
+    for (at, v) in [(o(0x6081, 0), 120), (o(0x6083, 0), 240), (o(0x6084, 0), 240), (o(0x6065, 0), 6000)] {
+        h.write(N, at, &Value::Unsigned(v), DataType::Unsigned32).await.unwrap();
+    }
+    controlword(h, 0x06).await;
+    controlword(h, 0x0F).await;
+    h.write(N, o(0x607A, 0), &Value::Signed(4096), DataType::Integer32).await.unwrap();
+    controlword(h, 0x3F).await;
+    controlword(h, 0x2F).await;
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    let snap = r.sim.snapshot(N).await.unwrap();
+    assert!((snap.position_mm - 1.0).abs() < 0.01, "the drive's own 4096 counts, in the model's mm: {snap:?}");
+    let divider = 1000.0 / (1000.0 + 30.0);
+    assert!((snap.skin_mm - 0.8 * divider).abs() < 0.01, "{snap:?}");
+}

@@ -30,9 +30,11 @@ pub fn run(args: &GainsArgs) -> anyhow::Result<ExitCode> {
     let od = std::sync::Arc::new(od);
     let check =
         crate::sim::check::check(&config, &od).with_context(|| format!("the gain check of {}", config.source))?;
+    let true_plant = config.sim.plant.differences(&config);
     if args.json {
         let doc = serde_json::json!({
             "config": config.source,
+            "true_plant_differs": true_plant,
             "all_in_range": all_fit,
             "gains": rows,
             "factor_tables": tables.iter().map(|(name, rows)| serde_json::json!({ "table": name, "gains": rows })).collect::<Vec<_>>(),
@@ -58,6 +60,12 @@ pub fn run(args: &GainsArgs) -> anyhow::Result<ExitCode> {
             );
         }
         print!("{}", render_check(&check));
+        if !true_plant.is_empty() {
+            println!(
+                "the simulated drives' true plant ([sim.plant]) is not this model: {}; the check runs the model, as it would on a real rig",
+                true_plant.join(", ")
+            );
+        }
         println!("config: {}", config.source);
     }
     if all_fit && check.pass() {

@@ -99,7 +99,8 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
                 .with_context(|| format!("the commissioning plan of {} (what the drive would get)", first.name))?;
             let params: Vec<_> = plan.params.iter().map(|p| (p.object, p.value.clone())).collect();
             let stall = args.stall_at.map(|at| (at, args.stall_ms / 1000.0));
-            let run = offline::run_epos2(&config, od.clone(), &params, scenario, seconds, 0.005, stall);
+            let plant = crate::sim::plant::Plant::true_of(&config);
+            let run = offline::run_epos2_on(plant, &config, od.clone(), &params, scenario, seconds, 0.005, stall);
             faults = run.faults;
             run.samples
         }

@@ -54,6 +54,40 @@ pub struct Sim {
     /// them 0x2210:04 must say "inverted" (`mechanism.encoder_polarity`), or the position
     /// loop runs away into a following error, as on a real drive.
     pub encoder_reversed: Vec<NodeId>,
+    /// `[sim.plant]`: the simulated drives' true plant where it differs from the model the
+    /// gains are designed on (the motor, mechanism and skin keys above).
+    pub plant: TruePlant,
+}
+
+/// What the simulated drives' physics take instead of the model's values; `None`: the
+/// model's. The gain check always uses the model, as on a real rig.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TruePlant {
+    pub inertia_kg_m2: Option<f64>,
+    pub friction_nm_s_per_rad: Option<f64>,
+    /// Coulomb (dry) friction, N m; the model has none.
+    pub coulomb_friction_nm: Option<f64>,
+    pub torque_constant_nm_per_a: Option<f64>,
+    pub travel_mm_per_rev: Option<f64>,
+    pub skin_stiffness_n_per_mm: Option<f64>,
+}
+
+impl TruePlant {
+    /// What differs, "key: model -> true" each, for `morphd gains` and the logs.
+    pub fn differences(&self, c: &Config) -> Vec<String> {
+        let pairs = [
+            ("inertia_kg_m2", c.motor.inertia_kg_m2, self.inertia_kg_m2),
+            ("friction_nm_s_per_rad", c.motor.friction_nm_s_per_rad, self.friction_nm_s_per_rad),
+            ("coulomb_friction_nm", 0.0, self.coulomb_friction_nm),
+            ("torque_constant_nm_per_a", c.motor.torque_constant_nm_per_a, self.torque_constant_nm_per_a),
+            ("travel_mm_per_rev", c.mechanism.travel_mm_per_rev, self.travel_mm_per_rev),
+            ("skin_stiffness_n_per_mm", c.sim.skin_stiffness_n_per_mm, self.skin_stiffness_n_per_mm),
+        ];
+        pairs
+            .into_iter()
+            .filter_map(|(k, model, truth)| truth.filter(|t| *t != model).map(|t| format!("{k}: {model} -> {t}")))
+            .collect()
+    }
 }
 
 impl Default for Sim {
@@ -66,6 +100,7 @@ impl Default for Sim {
             seed: 1,
             faults: Vec::new(),
             encoder_reversed: Vec::new(),
+            plant: TruePlant::default(),
         }
     }
 }

@@ -56,6 +56,19 @@ pub struct RawSim {
     pub seed: Option<S<i64>>,
     pub faults: Option<S<Vec<String>>>,
     pub encoder_reversed: Option<S<Vec<S<i64>>>>,
+    pub plant: Option<RawTruePlant>,
+}
+
+/// `[sim.plant]`.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTruePlant {
+    pub inertia_kg_m2: Option<S<f64>>,
+    pub friction_nm_s_per_rad: Option<S<f64>>,
+    pub coulomb_friction_nm: Option<S<f64>>,
+    pub torque_constant_nm_per_a: Option<S<f64>>,
+    pub travel_mm_per_rev: Option<S<f64>>,
+    pub skin_stiffness_n_per_mm: Option<S<f64>>,
 }
 
 #[derive(Debug, Deserialize)]

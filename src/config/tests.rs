@@ -319,3 +319,22 @@ fn loop_margin_limits_are_read_and_checked() {
     let c = parse(&WING_TOML.replace("max_peak_sensitivity = 2.0", "max_peak_sensitivity = 1.8"), "t", None).unwrap();
     assert_eq!(c.loop_limits.max_peak_sensitivity, 1.8);
 }
+
+#[test]
+fn the_simulated_drives_true_plant() {
+    let text = WING_TOML
+        .replace("# [sim.plant]", "[sim.plant]")
+        .replace("# inertia_kg_m2 = 5.95e-6", "inertia_kg_m2 = 5.95e-6")
+        .replace("# travel_mm_per_rev = 0.4", "travel_mm_per_rev = 0.4");
+    let c = parse(&text, "t", None).unwrap();
+    assert_eq!(c.sim.plant.travel_mm_per_rev, Some(0.4));
+    assert_eq!(c.sim.plant.inertia_kg_m2, Some(5.95e-6));
+    let d = c.sim.plant.differences(&c);
+    assert!(d.iter().any(|x| x == "travel_mm_per_rev: 0.5 -> 0.4"), "{d:?}");
+    assert_eq!(d.len(), 2, "{d:?}");
+    assert!(builtin().sim.plant.differences(&builtin()).is_empty());
+    let e = parse(&text.replace("travel_mm_per_rev = 0.4", "travel_mm_per_rev = -1.0"), "t", None).unwrap_err();
+    assert_eq!(e.key, "sim.plant.travel_mm_per_rev");
+    let e = parse(&text.replace("travel_mm_per_rev = 0.4", "pitch = 0.4"), "t", None).unwrap_err();
+    assert!(e.message.contains("pitch"), "{e}");
+}

@@ -251,6 +251,7 @@ impl Validator<'_> {
                     })
                     .collect::<R<Vec<_>>>()?,
             },
+            plant: self.true_plant(s.plant.as_ref())?,
             encoder_reversed: self.encoder_reversed(s.encoder_reversed.as_ref())?,
         })
     }

@@ -80,7 +80,7 @@ impl SimNode {
     /// A drive that has just been powered: it sends its boot-up message.
     pub fn new(node: NodeId, config: &Config, od: Arc<ObjectDictionary>, now: Instant) -> SimNode {
         let counts = config.mechanism.encoder_counts_per_rev;
-        let mut axis = Axis::new(Plant::from_config(config), config.sim.time_step.as_secs_f64(), counts);
+        let mut axis = Axis::new(Plant::true_of(config), config.sim.time_step.as_secs_f64(), counts);
         axis.encoder_wired_reversed = config.sim.encoder_reversed.contains(&node);
         let calibration =
             config.drives.iter().find(|d| d.node_id == node).map(|d| d.lvdt).unwrap_or(config.drives[0].lvdt);

@@ -126,7 +126,7 @@ pub fn run_paper(
     duration_s: f64,
     sample_s: f64,
 ) -> Vec<SimSample> {
-    let mut a = PaperModel::new(Plant::from_config(config), gains, config.sim.time_step);
+    let mut a = PaperModel::new(Plant::true_of(config), gains, config.sim.time_step);
     let dt = a.time_step().as_secs_f64();
     let steps = (duration_s / dt).round() as u64;
     let every = ((sample_s / dt).round() as u64).max(1);
@@ -161,7 +161,24 @@ pub fn run_paper(
 /// from the last SYNC's feedback (the skin, noise-free, or the encoder), so it acts one
 /// SYNC period late. During `stall` (start and length, s) the host sends nothing: the
 /// drive keeps its last target or velocity.
+/// This runs the model the gains are designed on (the gain check's rig); `run_epos2_on`
+/// takes another plant (`morphd simulate`: the simulated drives' true one).
 pub fn run_epos2(
+    config: &Config,
+    od: Arc<ObjectDictionary>,
+    params: &[(ObjectIndex, Value)],
+    scenario: Scenario,
+    duration_s: f64,
+    sample_s: f64,
+    stall: Option<(f64, f64)>,
+) -> Epos2Run {
+    run_epos2_on(Plant::from_config(config), config, od, params, scenario, duration_s, sample_s, stall)
+}
+
+/// `run_epos2` on `plant`.
+#[allow(clippy::too_many_arguments)] // run_epos2's seven and the plant; each is a different kind of thing
+pub fn run_epos2_on(
+    plant: Plant,
     config: &Config,
     od: Arc<ObjectDictionary>,
     params: &[(ObjectIndex, Value)],
@@ -177,7 +194,7 @@ pub fn run_epos2(
     let host = config.control.strategy == Strategy::HostCascade;
     store.set(drive::MODE, Value::Signed(i64::from(crate::drive_plan::mode_of(config.control.strategy))));
     let counts_per_rev = config.mechanism.encoder_counts_per_rev;
-    let mut axis = Axis::new(Plant::from_config(config), config.sim.time_step.as_secs_f64(), counts_per_rev);
+    let mut axis = Axis::new(plant, config.sim.time_step.as_secs_f64(), counts_per_rev);
     // This rig is wired as the configuration says: the encoder counts the way its polarity
     // setting expects, and every configured input stands at its inactive level. The gain
     // check judges the loops, not the wiring (`morphd verify` and a first move do that).

@@ -20,6 +20,8 @@ pub struct Plant {
     pub skin_stiffness_n_per_mm: f64,
     /// 0 = rigid.
     pub mechanism_stiffness_n_per_mm: f64,
+    /// Dry friction at the motor shaft, N m (the model has none; `[sim.plant]`).
+    pub coulomb_friction_nm: f64,
 }
 
 impl Plant {
@@ -31,11 +33,39 @@ impl Plant {
             travel_mm_per_rad: mechanism.travel_mm_per_rev / TAU,
             skin_stiffness_n_per_mm: sim.skin_stiffness_n_per_mm,
             mechanism_stiffness_n_per_mm: sim.mechanism_stiffness_n_per_mm,
+            coulomb_friction_nm: 0.0,
         }
     }
 
+    /// The model the gains are designed on (and the gain check runs).
     pub fn from_config(c: &Config) -> Plant {
         Plant::new(&c.motor, &c.mechanism, &c.sim)
+    }
+
+    /// What the simulated drives' physics are: the model with `[sim.plant]` over it. A
+    /// torque constant given there scales the back-EMF constant with it (in SI they are
+    /// one constant of the motor).
+    pub fn true_of(c: &Config) -> Plant {
+        let t = &c.sim.plant;
+        let mut p = Plant::from_config(c);
+        if let Some(j) = t.inertia_kg_m2 {
+            p.motor.inertia_kg_m2 = j;
+        }
+        if let Some(b) = t.friction_nm_s_per_rad {
+            p.motor.friction_nm_s_per_rad = b;
+        }
+        if let Some(kt) = t.torque_constant_nm_per_a {
+            p.motor.back_emf_v_s_per_rad *= kt / p.motor.torque_constant_nm_per_a;
+            p.motor.torque_constant_nm_per_a = kt;
+        }
+        if let Some(mm) = t.travel_mm_per_rev {
+            p.travel_mm_per_rad = mm / TAU;
+        }
+        if let Some(k) = t.skin_stiffness_n_per_mm {
+            p.skin_stiffness_n_per_mm = k;
+        }
+        p.coulomb_friction_nm = t.coulomb_friction_nm.unwrap_or(0.0);
+        p
     }
 
     /// Skin displacement for an actuator displacement: the compliance and the skin
@@ -123,6 +153,12 @@ impl Physics {
         let torque = m.torque_constant_nm_per_a * s.current_a - load;
         s.speed_rad_s =
             (s.speed_rad_s + dt * torque / m.inertia_kg_m2) / (1.0 + dt * m.friction_nm_s_per_rad / m.inertia_kg_m2);
+        // Dry friction: it takes up to its torque's worth of speed per step, and holds a
+        // shaft it can stop (stiction).
+        let dry = p.coulomb_friction_nm * dt / m.inertia_kg_m2;
+        if dry > 0.0 {
+            s.speed_rad_s = if s.speed_rad_s.abs() <= dry { 0.0 } else { s.speed_rad_s - dry * s.speed_rad_s.signum() };
+        }
         s.angle_rad += s.speed_rad_s * dt;
     }
 }
@@ -144,6 +180,39 @@ mod tests {
         // After one time constant, 1 - 1/e of the final value (the electrical step is exact).
         assert!((p.motion.current_a - (1.0 - (-1.0f64).exp())).abs() < 0.01, "{}", p.motion.current_a);
         assert_eq!(p.motion.speed_rad_s, 0.0);
+    }
+
+    /// Dry friction holds a shaft whose torque it exceeds and slows one that turns by its
+    /// torque over the inertia.
+    #[test]
+    fn coulomb_friction_holds_below_its_torque_and_brakes_above() {
+        let mut c = crate::config::builtin();
+        c.sim.plant.coulomb_friction_nm = Some(0.005);
+        c.sim.skin_stiffness_n_per_mm = 0.0;
+        let plant = Plant::true_of(&c);
+        let mut p = Physics::new(plant.clone(), 1e-5);
+        // 0.1 A x k_t is below 5 mN m: no motion.
+        let kt = c.motor.torque_constant_nm_per_a;
+        let i = 0.004 / kt;
+        p.motion.current_a = i;
+        for _ in 0..1000 {
+            p.step(i * c.motor.resistance_ohm);
+        }
+        assert_eq!(p.motion.speed_rad_s, 0.0, "held by stiction");
+        // Spinning free (no current), it stops at 5 mN m / J.
+        let mut p = Physics::new(plant, 1e-5);
+        p.motion.speed_rad_s = 100.0;
+        let steps = 100;
+        for _ in 0..steps {
+            p.motion.current_a = 0.0;
+            p.step(c.motor.back_emf_v_s_per_rad * p.motion.speed_rad_s);
+        }
+        let dry = 0.005 / c.motor.inertia_kg_m2 * steps as f64 * 1e-5;
+        let viscous = 100.0 * c.motor.friction_nm_s_per_rad / c.motor.inertia_kg_m2 * steps as f64 * 1e-5;
+        let lost = 100.0 - p.motion.speed_rad_s;
+        assert!((lost - dry - viscous).abs() < 0.05 * dry, "lost {lost} rad/s, dry {dry} + viscous {viscous}");
+        // With none given, the true plant is the model.
+        assert_eq!(Plant::true_of(&crate::config::builtin()), Plant::from_config(&crate::config::builtin()));
     }
 
     #[test]

@@ -3,8 +3,8 @@
 use toml::Spanned;
 
 use super::super::drive_io::{DigitalInput, InputFunction, Polarity, PositionSensor, Sensors};
-use super::super::model::LoopLimits;
-use super::super::raw::{RawDigitalInput, RawGains, RawMechanism};
+use super::super::model::{LoopLimits, TruePlant};
+use super::super::raw::{RawDigitalInput, RawGains, RawMechanism, RawTruePlant};
 use super::{R, Validator};
 use crate::canopen::NodeId;
 use crate::od::objects::DIGITAL_INPUT_PINS;
@@ -89,6 +89,40 @@ impl Validator<'_> {
                 0.0,
                 100.0,
                 "A",
+            )?,
+        })
+    }
+
+    pub(super) fn true_plant(&self, raw: Option<&RawTruePlant>) -> R<TruePlant> {
+        let Some(p) = raw else { return Ok(TruePlant::default()) };
+        let get = |v: &Option<Spanned<f64>>, key: &str, lo: f64, hi: f64, unit: &str| match v {
+            Some(v) => self.within(v, key, lo, hi, unit, "the simulated drives' true plant").map(Some),
+            None => Ok(None),
+        };
+        Ok(TruePlant {
+            inertia_kg_m2: get(&p.inertia_kg_m2, "sim.plant.inertia_kg_m2", 1e-9, 1.0, "kg m^2")?,
+            friction_nm_s_per_rad: get(
+                &p.friction_nm_s_per_rad,
+                "sim.plant.friction_nm_s_per_rad",
+                0.0,
+                1.0,
+                "N m s/rad",
+            )?,
+            coulomb_friction_nm: get(&p.coulomb_friction_nm, "sim.plant.coulomb_friction_nm", 0.0, 10.0, "N m")?,
+            torque_constant_nm_per_a: get(
+                &p.torque_constant_nm_per_a,
+                "sim.plant.torque_constant_nm_per_a",
+                1e-4,
+                10.0,
+                "N m/A",
+            )?,
+            travel_mm_per_rev: get(&p.travel_mm_per_rev, "sim.plant.travel_mm_per_rev", 0.001, 100.0, "mm")?,
+            skin_stiffness_n_per_mm: get(
+                &p.skin_stiffness_n_per_mm,
+                "sim.plant.skin_stiffness_n_per_mm",
+                0.0,
+                1e5,
+                "N/mm",
             )?,
         })
     }
