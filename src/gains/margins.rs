@@ -206,8 +206,10 @@ impl LoopModel {
         self.controller_at(z).mul(delay).mul(Self::plant_at(ad, bd, z))
     }
 
-    /// Whether a reference step settles: the linear closed loop run for 30 s, its error
-    /// over the last 5 s within 1e-6 of the step.
+    /// Whether the closed loop is stable: the linear loop's error after a reference step,
+    /// run for 30 s, peaks over the last 5 s below 1e-6 of the step, or below 0.9 of its
+    /// peak over the 5 s before (a slow integral still converging is stable; a sustained
+    /// or growing oscillation is not).
     pub fn settles(&self) -> bool {
         let (ad, bd) = self.zoh();
         let t = self.period_s;
@@ -217,7 +219,7 @@ impl LoopModel {
         let mut sum = 0.0;
         let mut previous: Option<f64> = None;
         let mut pending = std::collections::VecDeque::from(vec![0.0; self.delay_samples as usize]);
-        let mut worst_tail: f64 = 0.0;
+        let (mut before_tail, mut worst_tail): (f64, f64) = (0.0, 0.0);
         for k in 0..steps {
             let e = 1.0 - x[1];
             if !e.is_finite() || e.abs() > 1e9 {
@@ -233,9 +235,11 @@ impl LoopModel {
             x = next;
             if k >= steps - tail {
                 worst_tail = worst_tail.max(e.abs());
+            } else if k >= steps - 2 * tail {
+                before_tail = before_tail.max(e.abs());
             }
         }
-        worst_tail < 1e-6
+        worst_tail < 1e-6 || worst_tail < 0.9 * before_tail
     }
 
     /// The margins over a log grid from 0.1 rad/s to just below the Nyquist frequency.

@@ -88,3 +88,11 @@ fn a_loop_that_does_not_settle_is_not_stable() {
     assert!(!m.stable, "{m:?}");
     assert!(m.phase_margin_deg.unwrap() < 0.0, "{m:?}");
 }
+
+#[test]
+fn a_slow_integral_still_converging_is_stable() {
+    // A PID whose integral takes tens of seconds (K_I/K_P = 0.05/s) on a spring load: the
+    // error is still shrinking at 30 s, which is not instability.
+    let m = LoopModel { ki: 0.5, stiffness: 0.01, ..pd(10.0, 0.1) };
+    assert!(m.settles(), "{:?}", m.margins());
+}
