@@ -223,3 +223,34 @@ fn gains_says_when_the_simulated_plant_is_not_the_model() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["true_plant_differs"].as_array().unwrap().len(), 1, "{v}");
 }
+
+/// In host_cascade the drive's velocity PI is judged by its sampled margins, not by a raw
+/// step's overshoot: an inner-loop PI with its zero at a quarter of its crossover
+/// overshoots the raw step by 25 % and passes (PM 45.5 deg), and it fixes the IMC PI's
+/// failing pitch x 2 line; one with five times the P is refused by the margins.
+#[test]
+fn host_cascade_judges_the_velocity_pi_by_its_margins() {
+    let dir = tempfile::tempdir().unwrap();
+    let imc = "method = \"imc\"\nbandwidth_rad_s = 200.0";
+    let gains = |kp: &str, ki: &str| {
+        let cfg = config_with(dir.path(), imc, &format!("method = \"explicit\"\nkp = {kp}\nki = {ki}"));
+        morphd(&["gains", "--strategy", "host_cascade", "--config", cfg.to_str().unwrap()])
+    };
+    let out = morphd(&["gains", "--strategy", "host_cascade"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("speed loop margins") && stdout.contains("phase margin 59.8 deg"), "{stdout}");
+    assert!(stdout.contains("mechanism.travel_mm_per_rev x2 (1): FAILS"), "the IMC zero's weakness: {stdout}");
+    let out = gains("0.029167", "1.458");
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("speed     stable, overshoot 25.1 %"), "{stdout}");
+    assert!(stdout.contains("mechanism.travel_mm_per_rev x2 (1): passes"), "{stdout}");
+    let out = gains("0.15", "0.125");
+    assert_eq!(out.status.code(), Some(5));
+    assert!(
+        text(&out.stderr).contains("the gain check: speed loop margins: nominal plant: does not settle"),
+        "{}",
+        text(&out.stderr)
+    );
+}

@@ -122,7 +122,14 @@ pub fn render_check(c: &crate::sim::check::GainCheck) -> String {
 
 /// The position loop's margins, a plant a line, with what they rest on.
 fn render_margins(m: &crate::sim::check::margins::MarginCheck) -> String {
-    let mut out = "position loop margins (the drive's sampled loop: PID at 1 ms, one sample late, on the current loop and the motor):\n".to_string();
+    let what = match m.loop_ {
+        crate::gains::Loop::Speed => "velocity PI at 1 ms on the count difference",
+        _ => "PID at 1 ms",
+    };
+    let mut out = format!(
+        "{} loop margins (the drive's sampled loop: {what}, one sample late, on the current loop and the motor):\n",
+        m.loop_
+    );
     let opt = |v: Option<f64>, digits: usize| v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"));
     for p in &m.plants {
         let g = &p.margins;
@@ -137,8 +144,10 @@ fn render_margins(m: &crate::sim::check::margins::MarginCheck) -> String {
             if p.pass { "ok" } else { "FAILS" }
         );
     }
-    out +=
-        &format!("  standstill current ripple (one encoder count through K_D): {:.2} A pk-pk\n", m.standstill_ripple_a);
+    out += &format!(
+        "  standstill current ripple (one encoder count through {}): {:.2} A pk-pk\n",
+        m.ripple_through, m.standstill_ripple_a
+    );
     for a in &m.assumptions {
         out += &format!("  rests on: {a}\n");
     }

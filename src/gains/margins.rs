@@ -58,9 +58,20 @@ impl C64 {
     }
 }
 
+/// Which of the drive's sampled loops.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopKind {
+    /// The position PID on the encoder's angle (profile position and the position modes).
+    Position,
+    /// The velocity PI on the speed measured as the encoder's count difference over one
+    /// sample (the velocity modes; `sim::epos2::velocity`): K_D is not used.
+    Velocity,
+}
+
 /// The sampled loop's parameters, SI.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopModel {
+    pub kind: LoopKind,
     pub period_s: f64,
     /// Samples between the error and the current demand it makes (1 on an EPOS2).
     pub delay_samples: u32,
@@ -186,12 +197,17 @@ impl LoopModel {
         x[1]
     }
 
-    /// C(z) = K_P + K_I T / (z - 1) + K_D (z - 1) / (z T), as `sim::epos2::position`.
+    /// C(z) = K_P + K_I T / (z - 1) + K_D (z - 1) / (z T), as `sim::epos2::position`; for
+    /// the velocity loop the PI times the speed measurement (z - 1) / (z T) of the angle.
     fn controller_at(&self, z: C64) -> C64 {
         let t = self.period_s;
         let one = C64::real(1.0);
         let zm1 = z.sub(one);
-        C64::real(self.kp).add(C64::real(self.ki * t).div(zm1)).add(zm1.div(z).scale(self.kd / t))
+        let pi = C64::real(self.kp).add(C64::real(self.ki * t).div(zm1));
+        match self.kind {
+            LoopKind::Position => pi.add(zm1.div(z).scale(self.kd / t)),
+            LoopKind::Velocity => pi.mul(zm1.div(z).scale(1.0 / t)),
+        }
     }
 
     /// L(e^{jwT}).
@@ -206,10 +222,12 @@ impl LoopModel {
         self.controller_at(z).mul(delay).mul(Self::plant_at(ad, bd, z))
     }
 
-    /// Whether the closed loop is stable: the linear loop's error after a reference step,
-    /// run for 30 s, peaks over the last 5 s below 1e-6 of the step, or below 0.9 of its
-    /// peak over the 5 s before (a slow integral still converging is stable; a sustained
-    /// or growing oscillation is not).
+    /// Whether the closed loop is stable: the linear loop's error after a one-sample
+    /// reference pulse, run for 30 s, peaks over the last 5 s below 1e-6 of its first
+    /// peak, or below 0.9 of its peak over the 5 s before (a slow integral still
+    /// converging is stable; a sustained or growing oscillation is not). A pulse, not a
+    /// step: a velocity loop against the skin's spring holds a step's speed with an
+    /// error that never goes to zero, and is stable.
     pub fn settles(&self) -> bool {
         let (ad, bd) = self.zoh();
         let t = self.period_s;
@@ -219,15 +237,23 @@ impl LoopModel {
         let mut sum = 0.0;
         let mut previous: Option<f64> = None;
         let mut pending = std::collections::VecDeque::from(vec![0.0; self.delay_samples as usize]);
-        let (mut before_tail, mut worst_tail): (f64, f64) = (0.0, 0.0);
+        let mut last_angle = 0.0;
+        let (mut before_tail, mut worst_tail, mut peak): (f64, f64, f64) = (0.0, 0.0, 0.0);
         for k in 0..steps {
-            let e = 1.0 - x[1];
+            let measured = match self.kind {
+                LoopKind::Position => x[1],
+                LoopKind::Velocity => (x[1] - last_angle) / t,
+            };
+            last_angle = x[1];
+            let e = if k == 0 { 1.0 } else { 0.0 } - measured;
+            peak = peak.max(e.abs());
             if !e.is_finite() || e.abs() > 1e9 {
                 return false;
             }
             let de = previous.map_or(0.0, |p| (e - p) / t);
             previous = Some(e);
-            let i = self.kp * e + self.ki * t * sum + self.kd * de;
+            let kd = if self.kind == LoopKind::Position { self.kd } else { 0.0 };
+            let i = self.kp * e + self.ki * t * sum + kd * de;
             sum += e;
             pending.push_back(i);
             let u = pending.pop_front().unwrap_or(i);
@@ -239,7 +265,7 @@ impl LoopModel {
                 before_tail = before_tail.max(e.abs());
             }
         }
-        worst_tail < 1e-6 || worst_tail < 0.9 * before_tail
+        worst_tail < 1e-6 * peak || worst_tail < 0.9 * before_tail
     }
 
     /// The margins over a log grid from 0.1 rad/s to just below the Nyquist frequency.
@@ -272,7 +298,9 @@ impl LoopModel {
         let mut crossovers = Vec::new();
         for i in 0..n - 1 {
             let (g0, g1) = (response[i].abs().ln(), response[i + 1].abs().ln());
-            if g0.signum() != g1.signum() && g0 != 0.0 {
+            // Crossings downwards only: a velocity loop against a spring rises through 1 at
+            // low frequency, which is no crossover.
+            if g0 > 0.0 && g1 <= 0.0 {
                 let w = lerp(i, g0, g1);
                 let p = phase[i] + (phase[i + 1] - phase[i]) * g0 / (g0 - g1);
                 crossovers.push((w, (p + 180.0).rem_euclid(360.0)));

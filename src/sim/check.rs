@@ -116,7 +116,7 @@ impl GainCheck {
     pub fn failures(&self) -> Vec<String> {
         let loops = self.loops.iter().flat_map(|l| l.failures.iter().map(move |f| format!("{} loop: {f}", l.loop_)));
         let margins =
-            self.margins.iter().flat_map(|m| m.failures.iter().map(|f| format!("position loop margins: {f}")));
+            self.margins.iter().flat_map(|m| m.failures.iter().map(move |f| format!("{} loop margins: {f}", m.loop_)));
         loops.chain(margins).collect()
     }
 }
@@ -347,7 +347,10 @@ fn speed_verdict(config: &Config, rows: &[GainRow]) -> LoopVerdict {
         config.profile.velocity_rpm
     );
     let mut v = LoopVerdict::new(Loop::Speed, test, stable, (overshoot_pct, settling_ms), gain_margin);
-    judge(&mut v, config.max_overshoot_pct);
+    // An inner loop is judged by its sampled margins (`margins::check`), not by a raw
+    // step's overshoot: a well-damped inner PI with its zero near its crossover overshoots
+    // a raw step by 25-40 % (issue 22); the figure is shown.
+    judge(&mut v, f64::INFINITY);
     v
 }
 
@@ -423,11 +426,8 @@ pub fn check(config: &Config, od: &Arc<ObjectDictionary>) -> Result<GainCheck, G
             sensitivity.push(sensitivity_line(name, factor, value, &c, od)?);
         }
     }
-    let margins = (config.control.strategy == Strategy::DrivePosition).then(|| {
-        let rows = gain_table(&config.gains.resolve(&config.motor), &config.factors, od);
-        rows.map(|rows| margins::check(config, &rows))
-    });
-    let margins = margins.transpose()?;
+    let rows = gain_table(&config.gains.resolve(&config.motor), &config.factors, od)?;
+    let margins = Some(margins::check(config, &rows));
     Ok(GainCheck { strategy: config.control.strategy, loops, sensitivity, margins })
 }
 

@@ -9,6 +9,7 @@ const A: f64 = 1000.0;
 
 fn pd(kp: f64, kd: f64) -> LoopModel {
     LoopModel {
+        kind: LoopKind::Position,
         period_s: T,
         delay_samples: 1,
         kp,
@@ -95,4 +96,25 @@ fn a_slow_integral_still_converging_is_stable() {
     // error is still shrinking at 30 s, which is not instability.
     let m = LoopModel { ki: 0.5, stiffness: 0.01, ..pd(10.0, 0.1) };
     assert!(m.settles(), "{:?}", m.margins());
+}
+
+/// The velocity loop: a PI on the speed measured as the angle's difference over T. On
+/// a/s^2 the held angle is a T^2 (z + 1)/(2 (z - 1)^2), the difference over T makes it
+/// a T (z + 1)/(2 z (z - 1)), one sample late: L = (K_P + K_I T/(z - 1)) z^-1 that.
+#[test]
+fn the_velocity_loop_is_the_pi_on_the_sampled_speed() {
+    let m = LoopModel { kind: LoopKind::Velocity, ki: 2.0, ..pd(0.2, 0.0) };
+    for w in [1.0, 100.0, 1000.0] {
+        let z = C64::cis(w * T);
+        let zm1 = z.sub(C64::real(1.0));
+        let speed = z.add(C64::real(1.0)).div(z.mul(zm1)).scale(A * T / 2.0);
+        let want = C64::real(0.2).add(C64::real(2.0 * T).div(zm1)).mul(speed).div(z);
+        let got = m.loop_at(w);
+        assert!(got.sub(want).abs() / want.abs() < 5e-3, "w = {w}: {got:?} against {want:?}");
+    }
+    let mg = m.margins();
+    assert!(mg.stable, "{mg:?}");
+    // Crossover near K_P a = 200 rad/s, less the delay's phase.
+    assert!((mg.crossover_rad_s.unwrap() - 200.0).abs() < 30.0, "{mg:?}");
+    assert!(!LoopModel { kp: 2.0, ..m }.margins().stable, "ten times the P is past the delay's limit");
 }

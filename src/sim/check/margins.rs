@@ -1,15 +1,16 @@
-//! The gain check's frequency-domain part for `drive_position`: the margins of the
-//! drive's sampled position loop (`gains::margins`) at the nominal plant and with the
-//! inertia halved and doubled, one more sample of delay, the pitch and the skin's
-//! stiffness halved and doubled; and the current ripple the encoder's quantisation makes
-//! through K_D at standstill. Each against the limits `[gains]` states.
+//! The gain check's frequency-domain part: the margins of the drive's sampled position
+//! loop (`drive_position`) or velocity loop (`host_cascade`) (`gains::margins`) at the
+//! nominal plant and with the inertia halved and doubled, one more sample of delay, the
+//! pitch and the skin's stiffness halved and doubled; and the current ripple the
+//! encoder's quantisation makes at standstill (through K_D; in the velocity loop through
+//! K_P on the count difference). Each against the limits `[gains]` states.
 
 use std::f64::consts::TAU;
 
 use serde::Serialize;
 
 use crate::config::{Config, LoopLimits};
-use crate::gains::margins::{LoopModel, Margins};
+use crate::gains::margins::{LoopKind, LoopModel, Margins};
 use crate::gains::table::factor_of;
 use crate::gains::{Factors, GainRow, Loop, Term};
 
@@ -26,14 +27,25 @@ pub struct PlantMargins {
 /// Everything the frequency-domain check found.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MarginCheck {
+    #[serde(rename = "loop")]
+    pub loop_: Loop,
     /// The drive behaviour the figures rest on, each marked where maxon does not say it.
     pub assumptions: Vec<&'static str>,
     pub plants: Vec<PlantMargins>,
     /// The current's peak-to-peak when the encoder dithers by one count at standstill:
     /// 2 K_D q / T + K_P q, q one count in rad.
     pub standstill_ripple_a: f64,
+    /// What makes the ripple: "K_D", or "K_P on the count difference".
+    pub ripple_through: &'static str,
     pub failures: Vec<String>,
 }
+
+pub const VELOCITY_ASSUMPTIONS: [&str; 4] = [
+    "ASSUMPTION: the velocity PI's speed is the encoder's count difference over 1 ms, unfiltered",
+    "ASSUMPTION: its output is the current demand from exactly one sample later",
+    "ASSUMPTION: the current loop acts as a first-order lag at K_P/L_a (its 0.1 ms sampling neglected)",
+    "the mechanism is rigid between motor and skin but for the skin's and the linkage's stiffness in series",
+];
 
 pub const ASSUMPTIONS: [&str; 4] = [
     "ASSUMPTION: the position PID's D is the difference of two errors over 1 ms, unfiltered",
@@ -43,19 +55,21 @@ pub const ASSUMPTIONS: [&str; 4] = [
 ];
 
 /// The loop as the drive holds the gains (EPOS units times the drive's own factors).
-fn model(config: &Config, rows: &[GainRow]) -> LoopModel {
+fn model(config: &Config, rows: &[GainRow], kind: LoopKind) -> LoopModel {
     let si = |l: Loop, t: Term| {
         rows.iter()
             .find(|r| r.loop_ == l && r.term == t)
             .map_or(0.0, |r| r.epos as f64 * factor_of(&Factors::EPOS2, l, t))
     };
     let m = &config.motor;
+    let l = if kind == LoopKind::Position { Loop::Position } else { Loop::Speed };
     LoopModel {
+        kind,
         period_s: crate::sim::epos2::MOTION_PERIOD_S,
         delay_samples: 1,
-        kp: si(Loop::Position, Term::P),
-        ki: si(Loop::Position, Term::I),
-        kd: si(Loop::Position, Term::D),
+        kp: si(l, Term::P),
+        ki: si(l, Term::I),
+        kd: if kind == LoopKind::Position { si(l, Term::D) } else { 0.0 },
         torque_constant: m.torque_constant_nm_per_a,
         inertia: m.inertia_kg_m2,
         friction: m.friction_nm_s_per_rad,
@@ -94,13 +108,19 @@ fn judge(m: &Margins, pm: f64, gm: f64, ms: f64) -> Vec<String> {
     out
 }
 
+/// The loop the strategy leaves to the drive's own regulator: the position PID in
+/// `drive_position`, the velocity PI in `host_cascade`.
 pub fn check(config: &Config, rows: &[GainRow]) -> MarginCheck {
+    let kind = match config.control.strategy {
+        crate::config::Strategy::DrivePosition => LoopKind::Position,
+        crate::config::Strategy::HostCascade => LoopKind::Velocity,
+    };
     let limits: &LoopLimits = &config.loop_limits;
-    let nominal = model(config, rows);
+    let nominal = model(config, rows, kind);
     let with = |name: &str, c: &dyn Fn(&mut Config)| {
         let mut changed = config.clone();
         c(&mut changed);
-        (name.to_string(), model(&changed, rows))
+        (name.to_string(), model(&changed, rows, kind))
     };
     let mut variants = vec![
         with("inertia x 0.5", &|c| c.motor.inertia_kg_m2 *= 0.5),
@@ -129,12 +149,20 @@ pub fn check(config: &Config, rows: &[GainRow]) -> MarginCheck {
         plants.push(PlantMargins { plant: name, margins: m, pass: f.is_empty() });
     }
     let q = TAU / f64::from(config.mechanism.encoder_counts_per_rev);
-    let standstill_ripple_a = 2.0 * nominal.kd * q / nominal.period_s + nominal.kp * q;
+    let (standstill_ripple_a, through) = match kind {
+        LoopKind::Position => (2.0 * nominal.kd * q / nominal.period_s + nominal.kp * q, "K_D"),
+        LoopKind::Velocity => (2.0 * nominal.kp * q / nominal.period_s, "K_P on the count difference"),
+    };
     if standstill_ripple_a > limits.max_standstill_ripple_a {
         failures.push(format!(
-            "standstill current ripple {standstill_ripple_a:.2} A pk-pk (one encoder count through K_D) > {} A",
+            "standstill current ripple {standstill_ripple_a:.2} A pk-pk (one encoder count through {through}) > {} A",
             limits.max_standstill_ripple_a
         ));
     }
-    MarginCheck { assumptions: ASSUMPTIONS.to_vec(), plants, standstill_ripple_a, failures }
+    let loop_ = if kind == LoopKind::Position { Loop::Position } else { Loop::Speed };
+    let assumptions = match kind {
+        LoopKind::Position => ASSUMPTIONS.to_vec(),
+        LoopKind::Velocity => VELOCITY_ASSUMPTIONS.to_vec(),
+    };
+    MarginCheck { loop_, assumptions, plants, standstill_ripple_a, ripple_through: through, failures }
 }
