@@ -254,3 +254,31 @@ fn host_cascade_judges_the_velocity_pi_by_its_margins() {
         text(&out.stderr)
     );
 }
+
+/// `[gains.speed] method = "inner_loop"`: the speed PI designed as the cascade's inner
+/// loop (zero at a quarter of the crossover): 1458 and 292 EPOS units at 200 rad/s, and in
+/// host_cascade it passes the check and the pitch x 2 line the IMC PI fails; the other
+/// loops refuse the method with what they take.
+#[test]
+fn the_inner_loop_speed_pi_passes_where_the_imc_zero_is_weak() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(
+        dir.path(),
+        "method = \"imc\"\nbandwidth_rad_s = 200.0",
+        "method = \"inner_loop\"\nbandwidth_rad_s = 200.0",
+    );
+    let out = morphd(&["gains", "--strategy", "host_cascade", "--config", cfg.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("0x60F9:01") && stdout.contains(" 1458 ") && stdout.contains(" 292 "), "{stdout}");
+    assert!(stdout.contains("mechanism.travel_mm_per_rev x2 (1): passes"), "{stdout}");
+    assert!(stdout.contains("phase margin 45.5 deg"), "{stdout}");
+    let cfg = config_with(
+        dir.path(),
+        "method = \"pole_placement\"\nbandwidth_rad_s = 60.0",
+        "method = \"inner_loop\"\nbandwidth_rad_s = 60.0",
+    );
+    let out = morphd(&["gains", "--config", cfg.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(6));
+    assert!(text(&out.stderr).contains("gains.position.method"), "{}", text(&out.stderr));
+}

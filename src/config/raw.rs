@@ -152,6 +152,8 @@ pub enum RawMethod {
     Imc,
     #[serde(rename = "pole_placement")]
     PolePlacement,
+    #[serde(rename = "inner_loop")]
+    InnerLoop,
     Explicit,
 }
 

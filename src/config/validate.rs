@@ -440,6 +440,13 @@ impl Validator<'_> {
                 "method = \"pole_placement\" is the position PID's design; this loop is a PI: use \"imc\" or \"explicit\""
                     .to_string(),
             )),
+            RawMethod::InnerLoop if key != "gains.speed" => Err(self.err(
+                &g.method,
+                &format!("{key}.method"),
+                "method = \"inner_loop\" designs the speed PI as a cascade's inner loop; this loop takes \"imc\" or \"explicit\" (the position loop \"pole_placement\")"
+                    .to_string(),
+            )),
+            RawMethod::InnerLoop => Ok(LoopSpec::InnerLoop { bandwidth_rad_s: designed("inner_loop")? }),
             RawMethod::Imc => Ok(LoopSpec::Imc { bandwidth_rad_s: designed("imc")? }),
             RawMethod::PolePlacement => Ok(LoopSpec::PolePlacement { bandwidth_rad_s: designed("pole_placement")? }),
             RawMethod::Explicit => {

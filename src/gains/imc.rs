@@ -24,6 +24,17 @@ pub fn speed_loop(motor: &Motor, bandwidth_rad_s: f64) -> SiLoop {
     SiLoop::pi(k * motor.inertia_kg_m2, k * motor.friction_nm_s_per_rad)
 }
 
+/// The speed PI as the inner loop of a cascade: on k_t/(J s) its crossover at w_c needs
+/// K_P = w_c J / k_t (as IMC's), and its zero goes a quarter of the crossover below it,
+/// K_I = K_P w_c / 4 (integral time 4/w_c), instead of on the slow mechanical pole B/J:
+/// a load is taken out in a few periods of the crossover, not in J/B seconds. The quarter
+/// keeps the sampled loop's phase margin at 45 deg at w_c = 200 rad/s (`morphd gains`);
+/// the zero at 0.43 w_c that the issue cites from maxon's example leaves 35 deg there.
+pub fn speed_inner_loop(motor: &Motor, bandwidth_rad_s: f64) -> SiLoop {
+    let kp = bandwidth_rad_s * motor.inertia_kg_m2 / motor.torque_constant_nm_per_a;
+    SiLoop::pi(kp, kp * bandwidth_rad_s / 4.0)
+}
+
 /// The paper's position P on the integrator 1/s (speed loop taken as ideal): K_P = w_c,
 /// in 1/s: a speed reference per position error (Eq. 25). Only a cascade with a speed
 /// loop (the paper's model, or a position loop closed by the host over a drive in a

@@ -23,6 +23,7 @@ impl GainsSpec {
             LoopSpec::Imc { bandwidth_rad_s } | LoopSpec::PolePlacement { bandwidth_rad_s } => {
                 design(motor, bandwidth_rad_s)
             }
+            LoopSpec::InnerLoop { bandwidth_rad_s } => imc::speed_inner_loop(motor, bandwidth_rad_s),
             LoopSpec::Explicit(g) => g,
         };
         SiGains {

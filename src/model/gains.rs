@@ -9,6 +9,9 @@ pub enum LoopSpec {
     /// The EPOS2 position PID with feedforward, its three closed-loop poles at
     /// -bandwidth (position loop only; `gains::imc::position_pid`).
     PolePlacement { bandwidth_rad_s: f64 },
+    /// The speed PI as an inner loop (speed loop only; `gains::imc::speed_inner_loop`):
+    /// crossover at `bandwidth_rad_s`, the PI's zero a quarter of it.
+    InnerLoop { bandwidth_rad_s: f64 },
     /// Gains written in SI units.
     Explicit(SiLoop),
 }
