@@ -18,6 +18,7 @@ pub mod cpu_time;
 pub mod daemon;
 pub mod drive_plan;
 pub mod gains;
+pub mod ident;
 pub mod input_file;
 pub mod model;
 pub mod od;

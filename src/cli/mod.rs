@@ -27,6 +27,7 @@ pub mod demo;
 pub mod diag;
 pub mod exit;
 pub mod gains;
+pub mod identify;
 pub mod monitor;
 pub mod nmt;
 pub mod notify;
@@ -84,6 +85,9 @@ pub enum Command {
     /// Compare the drives with the commissioning plan, writing nothing: each difference
     /// with the drive's and the planned value (gains in SI too); exit 3 if any.
     Verify(verify::VerifyArgs),
+    /// Measure each drive's actuator (pitch, skin stiffness, inertia, friction) with small
+    /// moves, one drive at a time; optionally write a configuration with what was measured.
+    Identify(identify::IdentifyArgs),
     /// Read or write one object of one drive over SDO.
     Sdo(sdo::SdoArgs),
     /// Send an NMT command to one node or to all.
@@ -147,6 +151,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Commission(args) => commission::run(&args),
         Command::Scan(args) => scan::run(&args),
         Command::Verify(args) => verify::run(&args),
+        Command::Identify(args) => identify::run(&args),
         Command::Sdo(args) => sdo::run(&args),
         Command::Nmt(args) => nmt::run(&args),
         Command::Monitor(args) => monitor::run(&args),

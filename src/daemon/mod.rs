@@ -23,6 +23,7 @@ pub mod failure;
 pub mod feedback;
 pub mod flight_cases;
 pub mod history;
+pub mod identify;
 /// The drive plan lives below both `daemon` and `sim` (the gain check plans the drive too).
 pub use crate::drive_plan as plan;
 pub mod procedures;
