@@ -47,6 +47,9 @@ pub enum TapFrame {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Tapped {
     pub wall: SystemTime,
+    /// When the driver passed it, on tokio's clock (monotonic; virtual under a paused
+    /// test clock), for intervals: `wall` may step.
+    pub at: tokio::time::Instant,
     pub direction: TapDirection,
     pub frame: TapFrame,
 }
@@ -132,7 +135,7 @@ impl Outlets {
         if self.taps.is_empty() {
             return;
         }
-        let t = Tapped { wall: SystemTime::now(), direction, frame };
+        let t = Tapped { wall: SystemTime::now(), at: tokio::time::Instant::now(), direction, frame };
         self.taps.retain(|tx| tx.send(t.clone()).is_ok());
     }
 

@@ -319,7 +319,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut r = Recorder::create(dir.path(), "can0", 4).unwrap();
         let wall = UNIX_EPOCH + Duration::from_micros(1_700_000_000_123_456);
-        let tap = |frame| Tapped { wall, direction: TapDirection::Rx, frame };
+        let tap = |frame| Tapped { wall, at: tokio::time::Instant::now(), direction: TapDirection::Rx, frame };
         r.frame(&tap(TapFrame::CanOpen(Frame::new(CobId::new(0x181).unwrap(), &[0x37, 2]).unwrap())));
         r.frame(&tap(TapFrame::Foreign("12345678#DEADBEEF".into())));
         r.frame(&tap(TapFrame::Foreign("20000040#0000000000000000".into())));

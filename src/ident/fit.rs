@@ -152,10 +152,12 @@ const END_S: f64 = 0.12;
 /// The pitch from the slow moves alone, with the skin's stiffness as assumed (the probe,
 /// which only scales the next moves).
 pub fn probe_pitch(samples: &[Sample], known: &Known) -> Result<f64, FitError> {
-    let (rows, _) = constant_speed(samples, Phase::Probe, known);
+    // The LVDT follows the encoder at any speed (the linkage is a static divider): every
+    // sample of the probe counts, its short moves have little constant speed.
+    let rows: Vec<&Sample> = samples.iter().filter(|s| s.phase == Phase::Probe).collect();
     let x: Vec<Vec<f64>> = rows.iter().map(|s| vec![1.0, s.counts]).collect();
     let y: Vec<f64> = rows.iter().map(|s| s.skin_mm).collect();
-    need("probe", x.len(), 50, "the probe move was too short or too irregular")?;
+    need("probe", x.len(), 50, "the probe move was too short, or its feedback was lost")?;
     let f = ols(&x, &y).ok_or(FitError::Degenerate { what: "probe", why: "the drive did not move" })?;
     let pitch =
         f.beta[1] * known.counts_per_rev / divider(known.mechanism_stiffness_n_per_mm, known.skin_stiffness_n_per_mm);

@@ -134,8 +134,13 @@ pub async fn identify_drive(
             ),
         });
     }
+    let referenced = word & sw::HOME_REFERENCED != 0;
+    if referenced {
+        // Before anything is enabled: a drive that cannot move its window is left alone.
+        check_travel(config, drive, position(h, node).await?, opts)?;
+    }
     let mut s = Session::open(h, config, od, drive, opts, stop).await?;
-    let result = run(&mut s, config, opts, word & sw::HOME_REFERENCED == 0).await;
+    let result = run(&mut s, config, opts, !referenced).await;
     let cleanup = s.close(result.is_err()).await;
     let identified = result?;
     cleanup?;
@@ -151,15 +156,7 @@ async fn run(s: &mut Session<'_>, config: &Config, opts: &Options, home: bool) -
             .map_err(|error| IdentifyError::Procedure { node, error })?;
         tracing::info!("node {node}: homed (method 35): where it stands is now 0");
     }
-    let p0 = s.h.read(node, POSITION_ACTUAL, DataType::Integer32).await.map_err(|error| IdentifyError::Sdo {
-        node,
-        what: "reading the position",
-        error,
-    })?;
-    let p0 = p0.as_i128().and_then(|v| i32::try_from(v).ok()).ok_or_else(|| IdentifyError::Refused {
-        node,
-        why: format!("its position actual value {p0:?} is not an INTEGER32"),
-    })?;
+    let p0 = position(s.h, node).await?;
     check_travel(config, s.drive, p0, opts)?;
     s.start_recording().await?;
     let cpr = f64::from(config.mechanism.encoder_counts_per_rev);
@@ -224,6 +221,18 @@ async fn run(s: &mut Session<'_>, config: &Config, opts: &Options, home: bool) -
         peak_current_a,
         lost_samples,
         samples: s.samples().to_vec(),
+    })
+}
+
+async fn position(h: &BusHandle, node: NodeId) -> Result<i32, IdentifyError> {
+    let p = h.read(node, POSITION_ACTUAL, DataType::Integer32).await.map_err(|error| IdentifyError::Sdo {
+        node,
+        what: "reading the position",
+        error,
+    })?;
+    p.as_i128().and_then(|v| i32::try_from(v).ok()).ok_or_else(|| IdentifyError::Refused {
+        node,
+        why: format!("its position actual value {p:?} is not an INTEGER32"),
     })
 }
 

@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, SystemTime};
+use std::time::Duration;
 
 use tokio::sync::mpsc::UnboundedReceiver;
 use tokio::time::Instant;
@@ -20,7 +20,7 @@ use crate::ident::plan::{Leg, Options, Scale};
 use crate::ident::{Phase, Sample};
 use crate::od::objects::{
     self as o, CONTROLWORD, CURRENT_ACTUAL, MODES_OF_OPERATION as MODE, POSITION_ACTUAL, PROFILE_ACCELERATION,
-    PROFILE_DECELERATION, PROFILE_VELOCITY, TARGET_POSITION, VELOCITY_ACTUAL,
+    PROFILE_DECELERATION, PROFILE_VELOCITY, QUICK_STOP_DECELERATION, TARGET_POSITION, VELOCITY_ACTUAL,
 };
 use crate::od::{DataType, ObjectDictionary, Value};
 
@@ -32,9 +32,13 @@ fn saved_objects() -> Vec<(ObjectIndex, DataType)> {
         (PROFILE_VELOCITY, DataType::Unsigned32),
         (PROFILE_ACCELERATION, DataType::Unsigned32),
         (PROFILE_DECELERATION, DataType::Unsigned32),
+        (QUICK_STOP_DECELERATION, DataType::Unsigned32),
         (ObjectIndex::new(comm, o::PDO_TRANSMISSION), DataType::Unsigned8),
     ]
 }
+
+/// The share of the window at which the guard stops the drive.
+const GUARD_SHARE: f64 = 0.9;
 
 pub(super) struct Session<'a> {
     pub h: &'a BusHandle,
@@ -45,6 +49,10 @@ pub(super) struct Session<'a> {
     enable_timeout: Duration,
     /// The drive's configured travel in counts (what its software limits are).
     travel_counts: (f64, f64),
+    counts_per_rev: f64,
+    /// The quick stop deceleration the drive has now, and the configuration's.
+    quick_stop_rpm_s: f64,
+    configured_quick_stop: u32,
     saved: Vec<(ObjectIndex, DataType, Value)>,
     /// TPDO2 as found: COB-ID and mapping entries.
     tpdo2_cob: u32,
@@ -57,7 +65,7 @@ pub(super) struct Session<'a> {
     recording: bool,
     phase: Phase,
     leg: u32,
-    t0: Option<SystemTime>,
+    t0: Option<Instant>,
     slot: Option<f64>,
     part1: Option<(f64, f64)>,
     part2: Option<f64>,
@@ -135,6 +143,9 @@ impl<'a> Session<'a> {
                 let cpm = config.mechanism.counts_per_mm();
                 ((drive.travel_min_mm * cpm).round(), (drive.travel_max_mm * cpm).round())
             },
+            counts_per_rev: f64::from(config.mechanism.encoder_counts_per_rev),
+            quick_stop_rpm_s: f64::from(config.profile.quick_stop_deceleration_rpm_s),
+            configured_quick_stop: config.profile.quick_stop_deceleration_rpm_s,
             saved,
             tpdo2_cob,
             tpdo2_map,
@@ -223,6 +234,15 @@ impl<'a> Session<'a> {
             .await?;
         self.write(PROFILE_DECELERATION, u32v(leg.acceleration_rpm_s), DataType::Unsigned32, "profile deceleration")
             .await?;
+        // A quick stop brakes at least 1.5 times as hard as the move accelerates (inside
+        // the current bound the fast moves are planned for), so the guard's stop stays
+        // inside the window at the fast moves' speeds too.
+        let quick = leg.acceleration_rpm_s.saturating_mul(3) / 2;
+        let quick = quick.max(self.configured_quick_stop);
+        if f64::from(quick) != self.quick_stop_rpm_s {
+            self.write(QUICK_STOP_DECELERATION, u32v(quick), DataType::Unsigned32, "quick stop deceleration").await?;
+            self.quick_stop_rpm_s = f64::from(quick);
+        }
         self.write(TARGET_POSITION, Value::Signed(i64::from(target)), DataType::Integer32, "target position").await?;
         let word = cw::ENABLE_OPERATION | 0x07 | cw::NEW_SET_POINT | cw::CHANGE_IMMEDIATELY;
         self.sdo_then(CONTROLWORD, u64::from(word), "new set-point").await?;
@@ -257,7 +277,10 @@ impl<'a> Session<'a> {
                 ),
             });
         }
-        #[allow(clippy::cast_possible_truncation, reason = "whole, and inside the travel, which fits i32: checked above")]
+        #[allow(
+            clippy::cast_possible_truncation,
+            reason = "whole, and inside the travel, which fits i32: checked above"
+        )]
         Ok(counts as i32)
     }
 
@@ -319,8 +342,8 @@ impl<'a> Session<'a> {
         match t.direction {
             TapDirection::Tx if id == cob::SYNC => {
                 self.close_slot();
-                let t0 = *self.t0.get_or_insert(t.wall);
-                self.slot = Some(t.wall.duration_since(t0).unwrap_or_default().as_secs_f64());
+                let t0 = *self.t0.get_or_insert(t.at);
+                self.slot = Some(t.at.duration_since(t0).as_secs_f64());
             }
             TapDirection::Rx if id == cob::tpdo(1, node).raw() => {
                 let values = self.tpdo1.decode(f.data()).map_err(|e| IdentifyError::Guard {
@@ -346,11 +369,17 @@ impl<'a> Session<'a> {
                     }
                     let away = (skin - self.skin0).abs();
                     self.max_excursion = self.max_excursion.max(away);
-                    if away > self.opts.window_mm && !self.samples.is_empty() {
+                    // Tripped before the window's edge by what the quick stop needs to brake
+                    // from the present speed (and 3 ms of reaction), so the skin stays
+                    // inside it; and at 90 % of it in any case (the moves go to 80 %).
+                    let braking = self.braking_mm();
+                    if (away + braking > self.opts.window_mm || away > GUARD_SHARE * self.opts.window_mm)
+                        && !self.samples.is_empty()
+                    {
                         return Err(IdentifyError::Guard {
                             node,
                             why: format!(
-                                "the skin (LVDT) is {away:.3} mm from where it started, outside the window of {} mm (--window-mm)",
+                                "the skin (LVDT) is {away:.3} mm from where it started and would brake {braking:.3} mm more: the window is {} mm (--window-mm)",
                                 self.opts.window_mm
                             ),
                         });
@@ -394,6 +423,25 @@ impl<'a> Session<'a> {
             self.part2 = None;
         }
         Ok(())
+    }
+
+    /// How far the skin goes before the drive stands after a quick stop now, mm: the
+    /// skin's speed over the last 10 samples, braked at the quick stop deceleration (the
+    /// encoder's speed gives the ratio of skin to motor), plus 3 ms at that speed.
+    fn braking_mm(&self) -> f64 {
+        let n = self.samples.len();
+        if n < 11 {
+            return 0.0;
+        }
+        let (a, b) = (&self.samples[n - 11], &self.samples[n - 1]);
+        let dt = b.t_s - a.t_s;
+        if dt <= 0.0 {
+            return 0.0;
+        }
+        let skin_mm_s = ((b.skin_mm - a.skin_mm) / dt).abs();
+        let rpm = ((b.counts - a.counts) / dt).abs() / self.counts_per_rev * 60.0;
+        let stop_s = rpm / self.quick_stop_rpm_s.max(1.0);
+        skin_mm_s * (0.5 * stop_s + 0.003)
     }
 
     fn close_slot(&mut self) {
