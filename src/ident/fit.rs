@@ -124,26 +124,50 @@ pub struct DynamicFit {
     pub samples: usize,
 }
 
-/// Samples of `phase` grouped into runs without a gap (a lost TPDO, a late SYNC).
-fn segments(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
+/// The samples of each move of `phase`, whole: the integrals run across a lost sample or
+/// two (a trapezoid over the gap), as a move restarted after a gap would not start at rest.
+/// A move with a longer gap ([`MOVE_GAP_S`]) or too few samples is left out.
+fn moves(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
     let mut out: Vec<Vec<Sample>> = Vec::new();
-    let mut last: Option<Sample> = None;
     for s in samples.iter().filter(|s| s.phase == phase) {
-        let fresh = match last {
-            None => true,
-            Some(l) => s.leg != l.leg || s.t_s - l.t_s > GAP_S || s.t_s <= l.t_s,
-        };
-        if fresh {
-            out.push(Vec::new());
+        match out.last_mut() {
+            Some(m) if m.last().is_some_and(|l| l.leg == s.leg) => m.push(*s),
+            _ => out.push(vec![*s]),
         }
-        out.last_mut().expect("pushed").push(*s);
-        last = Some(*s);
+    }
+    out.retain(|m| m.len() >= 30 && m.windows(2).all(|w| w[1].t_s > w[0].t_s && w[1].t_s - w[0].t_s <= MOVE_GAP_S));
+    out
+}
+
+/// The samples of each slow move of `phase`, split only where the feedback stopped for
+/// longer than [`SLOW_GAP_S`]: the smoothing and the differences follow the samples' own
+/// times, so a lost sample or a late SYNC does not cut a move into pieces too short for
+/// its constant-speed stretch.
+fn slow_moves(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
+    let mut out: Vec<Vec<Sample>> = Vec::new();
+    for s in samples.iter().filter(|s| s.phase == phase) {
+        match out.last_mut() {
+            Some(m) if m.last().is_some_and(|l| l.leg == s.leg && s.t_s > l.t_s && s.t_s - l.t_s <= SLOW_GAP_S) => {
+                m.push(*s)
+            }
+            _ => out.push(vec![*s]),
+        }
     }
     out
 }
 
-/// Longer than this between two samples is a gap (the SYNC period is 1 ms).
-const GAP_S: f64 = 1.8e-3;
+/// The longest gap inside a slow move's stretch.
+const SLOW_GAP_S: f64 = 50e-3;
+
+/// How many moves of `phase` from leg `from` on can be integrated (no gap longer than
+/// [`MOVE_GAP_S`]): the executor repeats fast moves whose feedback had holes.
+pub fn usable_moves(samples: &[Sample], phase: Phase, from_leg: u32) -> usize {
+    moves(samples, phase).iter().filter(|m| m[0].leg >= from_leg).count()
+}
+
+/// The longest gap a fast move may have and still be integrated.
+const MOVE_GAP_S: f64 = 5e-3;
+
 /// Samples dropped at each end of a segment (the smoothing's edges).
 const EDGE: usize = 20;
 /// Time kept out at each end of a slow move's motion.
@@ -184,7 +208,7 @@ fn divider(km: f64, ks: f64) -> f64 {
 fn constant_speed(samples: &[Sample], phase: Phase, known: &Known) -> (Vec<Sample>, Vec<f64>) {
     let mut rows = Vec::new();
     let mut dirs = Vec::new();
-    for seg in segments(samples, phase) {
+    for seg in slow_moves(samples, phase) {
         if seg.len() < 2 * EDGE + 10 {
             continue;
         }
@@ -328,10 +352,7 @@ fn integrated(samples: &[Sample], known: &Known, statics: &StaticFit) -> Vec<Int
     let r = statics.travel_mm_per_rev.value / std::f64::consts::TAU / 1000.0;
     let ks = statics.skin_stiffness_n_per_mm.value;
     let mut out = Vec::new();
-    for seg in segments(samples, Phase::Dynamic) {
-        if seg.len() < 30 {
-            continue;
-        }
+    for seg in moves(samples, Phase::Dynamic) {
         let t: Vec<f64> = seg.iter().map(|s| s.t_s).collect();
         let theta: Vec<f64> = seg.iter().map(|s| (s.counts - seg[0].counts) * rad_per_count).collect();
         // The direction of motion, from the encoder over +-3 samples, none below 2 rad/s.

@@ -42,6 +42,8 @@ pub enum PlanError {
         "the slow speed {rpm:.2} rpm at a pitch of {pitch_mm} mm/rev is below the 1 rpm a profile velocity can be: raise --slow-mm-s"
     )]
     TooSlow { rpm: f64, pitch_mm: f64 },
+    #[error("the fast moves cannot be planned on an inertia of {0} kg m^2")]
+    Inertia(f64),
 }
 
 impl Options {
@@ -122,16 +124,44 @@ pub fn slow_moves(o: &Options, pitch_mm: f64) -> Result<Vec<Leg>, PlanError> {
     slow(o, Phase::Slow, pitch_mm, &[0.8, -0.8, 0.8, -0.8, 0.0])
 }
 
-/// The fast moves between 60 % of the window each way, three times: the acceleration
-/// for 60 % of the bound at twice the model's inertia once the skin's current is taken
-/// out, the speed limit three quarters of a triangle's peak (so each move has a stretch
-/// at constant speed, which tells viscous friction from inertia).
-pub fn fast_moves(
+/// The first fast moves, gentle: one out and back at 60 % of the window, accelerated for
+/// 60 % of the bound at four times the model's inertia once the skin's current is taken
+/// out (a plant up to four times heavier than the model stays inside 60 % of the bound).
+/// Their inertia plans the rest ([`fast_moves`]).
+pub fn gentle_moves(
     o: &Options,
     config: &Config,
     scale: &Scale,
     skin_stiffness_n_per_mm: f64,
 ) -> Result<Vec<Leg>, PlanError> {
+    let legs = moves(o, config, scale, skin_stiffness_n_per_mm, 4.0 * config.motor.inertia_kg_m2)?;
+    Ok(vec![legs(0.6), legs(-0.6), legs(0.0)])
+}
+
+/// The fast moves between 60 % of the window each way, three times, planned on the
+/// inertia the gentle moves measured (times 1.25): the acceleration for 60 % of the bound
+/// once the skin's current is taken out, the speed limit three quarters of a triangle's
+/// peak (so each move has a stretch at constant speed, which tells viscous friction
+/// from inertia).
+pub fn fast_moves(
+    o: &Options,
+    config: &Config,
+    scale: &Scale,
+    skin_stiffness_n_per_mm: f64,
+    measured_inertia_kg_m2: f64,
+) -> Result<Vec<Leg>, PlanError> {
+    let legs = moves(o, config, scale, skin_stiffness_n_per_mm, 1.25 * measured_inertia_kg_m2)?;
+    Ok(vec![legs(0.6), legs(-0.6), legs(0.6), legs(-0.6), legs(0.6), legs(-0.6), legs(0.0)])
+}
+
+/// A fast move to a share of the window, planned for `inertia` (kg m^2).
+fn moves(
+    o: &Options,
+    config: &Config,
+    scale: &Scale,
+    skin_stiffness_n_per_mm: f64,
+    inertia: f64,
+) -> Result<impl Fn(f64) -> Leg, PlanError> {
     let kt = config.motor.torque_constant_nm_per_a;
     let r = scale.pitch_mm_per_rev / std::f64::consts::TAU / 1000.0;
     let spring_a = skin_stiffness_n_per_mm * 0.6 * o.window_mm * r / kt;
@@ -139,14 +169,25 @@ pub fn fast_moves(
     if headroom <= 0.0 {
         return Err(PlanError::NoHeadroom { bound_a: o.max_current_a, spring_a });
     }
-    let alpha = headroom * kt / (2.0 * config.motor.inertia_kg_m2);
+    if inertia.is_nan() || inertia <= 0.0 {
+        return Err(PlanError::Inertia(inertia));
+    }
+    let alpha = headroom * kt / inertia;
     let span_rad = scale.counts(1.2 * o.window_mm) / scale.counts_per_rev * std::f64::consts::TAU;
     let peak = (alpha * span_rad).sqrt();
     let to_rpm = 60.0 / std::f64::consts::TAU;
-    let v = (0.75 * peak * to_rpm).min(f64::from(config.motor.max_speed_rpm)).max(1.0).round() as u32;
-    let a = (alpha * to_rpm).max(1.0).round() as u32;
-    let leg = |f: f64| Leg { phase: Phase::Dynamic, skin_mm: f * o.window_mm, velocity_rpm: v, acceleration_rpm_s: a };
-    Ok(vec![leg(0.6), leg(-0.6), leg(0.6), leg(-0.6), leg(0.6), leg(-0.6), leg(0.0)])
+    let v = whole_rpm((0.75 * peak * to_rpm).min(f64::from(config.motor.max_speed_rpm)));
+    let a = whole_rpm(alpha * to_rpm);
+    let window = o.window_mm;
+    Ok(move |f: f64| Leg { phase: Phase::Dynamic, skin_mm: f * window, velocity_rpm: v, acceleration_rpm_s: a })
+}
+
+/// A positive speed or acceleration as the drive takes it: whole, at least 1.
+fn whole_rpm(x: f64) -> u32 {
+    let x = x.round().clamp(1.0, f64::from(u32::MAX));
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, reason = "whole and clamped to u32's range")]
+    let v = x as u32;
+    v
 }
 
 #[cfg(test)]
@@ -175,7 +216,9 @@ mod tests {
         let scale = Scale { pitch_mm_per_rev: 0.5, divider: 1.0, counts_per_rev: 2048.0 };
         let mut legs = probe(&o, 0.5).unwrap();
         legs.extend(slow_moves(&o, 0.5).unwrap());
-        let fast = fast_moves(&o, &c, &scale, 30.0).unwrap();
+        let gentle = gentle_moves(&o, &c, &scale, 30.0).unwrap();
+        legs.extend(gentle.iter().copied());
+        let fast = fast_moves(&o, &c, &scale, 30.0, 2.0 * 3.5e-6 / 1.25).unwrap();
         legs.extend(fast.iter().copied());
         assert!(legs.iter().all(|l| l.skin_mm.abs() <= 0.8 * o.window_mm + 1e-12));
         assert_eq!(legs.last().unwrap().skin_mm, 0.0, "it ends where it started");
@@ -185,7 +228,11 @@ mod tests {
         let r = 0.5 / std::f64::consts::TAU / 1000.0;
         let current = 2.0 * 3.5e-6 * alpha / 0.024 + 30.0 * 0.18 * r / 0.024;
         assert!((current - 0.45).abs() < 0.001, "{current}");
-        let e = fast_moves(&Options { max_current_a: 0.01, ..o }, &c, &scale, 30.0).unwrap_err();
+        // The gentle moves: a quarter of the acceleration (four times the model's inertia
+        // against twice).
+        let ratio = f64::from(fast[0].acceleration_rpm_s) / f64::from(gentle[0].acceleration_rpm_s);
+        assert!((ratio - 2.0).abs() < 0.01, "{ratio}");
+        let e = fast_moves(&Options { max_current_a: 0.01, ..o }, &c, &scale, 30.0, 3.5e-6).unwrap_err();
         assert!(matches!(e, PlanError::NoHeadroom { .. }), "{e}");
     }
 }

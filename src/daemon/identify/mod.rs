@@ -197,10 +197,14 @@ async fn run(s: &mut Session<'_>, config: &Config, opts: &Options, home: bool) -
     );
     let measured =
         Scale { pitch_mm_per_rev: statics.travel_mm_per_rev.value, divider: statics.divider, counts_per_rev: cpr };
-    let legs = plan::fast_moves(opts, config, &measured, statics.skin_stiffness_n_per_mm.value).map_err(plan_err)?;
-    for leg in &legs {
-        s.leg(leg, &measured).await?;
-    }
+    let ks = statics.skin_stiffness_n_per_mm.value;
+    let legs = plan::gentle_moves(opts, config, &measured, ks).map_err(plan_err)?;
+    fast_stage(s, &legs, &measured, 2).await?;
+    let gentle =
+        crate::ident::fit::fit_dynamic(s.samples(), &known(legs[0].velocity_rpm, ks), &statics).map_err(fit_err)?;
+    tracing::info!("node {node}: gentle fast moves: inertia {:.3e} kg m^2", gentle.inertia_kg_m2.value);
+    let legs = plan::fast_moves(opts, config, &measured, ks, gentle.inertia_kg_m2.value).map_err(plan_err)?;
+    fast_stage(s, &legs, &measured, 4).await?;
     let dynamics = crate::ident::fit::fit_dynamic(
         s.samples(),
         &known(legs[0].velocity_rpm, statics.skin_stiffness_n_per_mm.value),
@@ -222,6 +226,29 @@ async fn run(s: &mut Session<'_>, config: &Config, opts: &Options, home: bool) -
         lost_samples,
         samples: s.samples().to_vec(),
     })
+}
+
+/// Runs a stage of fast moves, again (up to three times in all) while fewer than `need`
+/// of its moves were recorded without a hole the integrals cannot bridge (a host that
+/// stalled for more than a few ms).
+async fn fast_stage(s: &mut Session<'_>, legs: &[plan::Leg], scale: &Scale, need: usize) -> Result<(), IdentifyError> {
+    for attempt in 1..=3 {
+        let from = s.next_leg();
+        for leg in legs {
+            s.leg(leg, scale).await?;
+        }
+        let usable = crate::ident::fit::usable_moves(s.samples(), crate::ident::Phase::Dynamic, from);
+        if usable >= need {
+            return Ok(());
+        }
+        tracing::warn!(
+            "node {}: {usable} of {} fast moves recorded without a hole in the feedback (attempt {attempt} of 3){}",
+            s.node,
+            legs.len(),
+            if attempt < 3 { ": again" } else { "" }
+        );
+    }
+    Ok(())
 }
 
 async fn position(h: &BusHandle, node: NodeId) -> Result<i32, IdentifyError> {

@@ -50,6 +50,10 @@ pub(super) struct Session<'a> {
     /// The drive's configured travel in counts (what its software limits are).
     travel_counts: (f64, f64),
     counts_per_rev: f64,
+    /// Skin mm per count on the scale the present move was planned with, and the move's
+    /// profile velocity in counts/s.
+    skin_mm_per_count: f64,
+    profile_counts_s: f64,
     /// The quick stop deceleration the drive has now, and the configuration's.
     quick_stop_rpm_s: f64,
     configured_quick_stop: u32,
@@ -144,6 +148,8 @@ impl<'a> Session<'a> {
                 ((drive.travel_min_mm * cpm).round(), (drive.travel_max_mm * cpm).round())
             },
             counts_per_rev: f64::from(config.mechanism.encoder_counts_per_rev),
+            skin_mm_per_count: 1.0 / config.mechanism.counts_per_mm(),
+            profile_counts_s: 0.0,
             quick_stop_rpm_s: f64::from(config.profile.quick_stop_deceleration_rpm_s),
             configured_quick_stop: config.profile.quick_stop_deceleration_rpm_s,
             saved,
@@ -190,6 +196,11 @@ impl<'a> Session<'a> {
             .map_err(|error| IdentifyError::Procedure { node: self.node, error })
     }
 
+    /// The index the next move's samples will carry.
+    pub fn next_leg(&self) -> u32 {
+        self.leg + 1
+    }
+
     pub fn samples(&self) -> &[Sample] {
         &self.samples
     }
@@ -225,6 +236,8 @@ impl<'a> Session<'a> {
     pub async fn leg(&mut self, leg: &Leg, scale: &Scale) -> Result<(), IdentifyError> {
         self.phase = leg.phase;
         self.leg += 1;
+        self.skin_mm_per_count = 1.0 / scale.counts(1.0);
+        self.profile_counts_s = f64::from(leg.velocity_rpm) / 60.0 * scale.counts_per_rev;
         let start = self.samples.first().map_or(0.0, |s| s.counts);
         let from = self.samples.last().map_or(0.0, |s| s.counts);
         let target = self.checked_target(start + scale.counts(leg.skin_mm).round())?;
@@ -425,22 +438,26 @@ impl<'a> Session<'a> {
         Ok(())
     }
 
-    /// How far the skin goes before the drive stands after a quick stop now, mm: the
-    /// skin's speed over the last 10 samples, braked at the quick stop deceleration (the
-    /// encoder's speed gives the ratio of skin to motor), plus 3 ms at that speed.
+    /// How far the skin goes before the drive stands after a quick stop now, mm: its
+    /// speed braked at the quick stop deceleration, plus 3 ms at that speed. The speed is
+    /// the larger of the encoder's over the last 10 samples through the scale the move was
+    /// planned on, and the LVDT's over the last 50 (longer: the LVDT is noisy). The
+    /// encoder's is taken at most 1.2 times the move's profile velocity, which the drive's
+    /// profile does not pass: samples bunched by a stall (a simulated drive's thread that
+    /// catches up) would otherwise show speeds the drive never had.
     fn braking_mm(&self) -> f64 {
         let n = self.samples.len();
-        if n < 11 {
-            return 0.0;
-        }
-        let (a, b) = (&self.samples[n - 11], &self.samples[n - 1]);
-        let dt = b.t_s - a.t_s;
-        if dt <= 0.0 {
-            return 0.0;
-        }
-        let skin_mm_s = ((b.skin_mm - a.skin_mm) / dt).abs();
-        let rpm = ((b.counts - a.counts) / dt).abs() / self.counts_per_rev * 60.0;
-        let stop_s = rpm / self.quick_stop_rpm_s.max(1.0);
+        let rate = |back: usize, f: fn(&Sample) -> f64| {
+            if n <= back {
+                return 0.0;
+            }
+            let (a, b) = (&self.samples[n - 1 - back], &self.samples[n - 1]);
+            let dt = b.t_s - a.t_s;
+            if dt > 0.0 { ((f(b) - f(a)) / dt).abs() } else { 0.0 }
+        };
+        let counts_s = rate(10, |s| s.counts).min(1.2 * self.profile_counts_s);
+        let skin_mm_s = (counts_s * self.skin_mm_per_count).max(rate(50, |s| s.skin_mm));
+        let stop_s = counts_s / self.counts_per_rev * 60.0 / self.quick_stop_rpm_s.max(1.0);
         skin_mm_s * (0.5 * stop_s + 0.003)
     }
 

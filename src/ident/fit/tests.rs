@@ -130,3 +130,21 @@ fn too_short_a_recording_says_how_many_samples_it_needs() {
     let e = fit_static(&s, &known(2048.0)).unwrap_err();
     assert!(matches!(e, FitError::TooFew { need: 200, .. }), "{e}");
 }
+
+/// Lost feedback in the middle of fast moves (a TPDO or two missing, as on a loaded
+/// host): the integrals run across the gaps, and the inertia is found all the same.
+#[test]
+fn lost_samples_in_a_fast_move_do_not_spoil_the_inertia() {
+    let truth = Truth { pitch_mm: 0.4, ks: 45.0, j: 5.95e-6, b: 3e-6, tc: 0.0 };
+    let slow = 2048.0;
+    let mut s = record(&truth, slow);
+    let mut k = 0usize;
+    s.retain(|x| {
+        k += 1;
+        x.phase != Phase::Dynamic || !k.is_multiple_of(37) && k % 53 != 1
+    });
+    let st = fit_static(&s, &known(slow)).unwrap();
+    let dy = fit_dynamic(&s, &known(slow), &st).unwrap();
+    assert!((dy.inertia_kg_m2.value - truth.j).abs() / truth.j < 0.03, "{dy:?}");
+    assert!(dy.samples > 900, "every move kept: {}", dy.samples);
+}
