@@ -109,7 +109,7 @@ impl Score {
     }
 }
 
-async fn run(c: Config) -> Result<[Score; 3], String> {
+async fn run(c: Config) -> Result<([Score; 3], f64), String> {
     let bus = MemoryBus::new();
     let od = Arc::new(morphd::od::epos2());
     let nodes: Vec<NodeId> = c.drives.iter().map(|d| d.node_id).collect();
@@ -126,6 +126,7 @@ async fn run(c: Config) -> Result<[Score; 3], String> {
     let truth_p = c.sim.plant.travel_mm_per_rev.unwrap_or(c.mechanism.travel_mm_per_rev);
     let truth_k = c.sim.plant.skin_stiffness_n_per_mm.unwrap_or(c.sim.skin_stiffness_n_per_mm);
     let mut s: [Score; 3] = Default::default();
+    let mut dry = 0.0;
     for d in &c.drives {
         let got = identify_drive(&h, &c, &od, d, &opts, Referencing::HomeHere, Arc::new(AtomicBool::new(false)))
             .await
@@ -133,22 +134,26 @@ async fn run(c: Config) -> Result<[Score; 3], String> {
         s[0].add(&got.statics.travel_mm_per_rev, truth_p);
         s[1].add(&got.statics.skin_stiffness_n_per_mm, truth_k);
         s[2].add(&got.dynamics.inertia_kg_m2, truth_j);
+        dry += got.dynamics.coulomb_friction_nm.value / c.drives.len() as f64;
     }
-    Ok(s)
+    Ok((s, dry))
 }
 
 fn main() {
-    println!("| true plant | seed | pitch: worst error, CI holds | skin stiffness | inertia |");
-    println!("|---|---|---|---|---|");
+    println!(
+        "| true plant | seed | pitch: worst error, CI holds | skin stiffness | inertia | dry friction, mean found |"
+    );
+    println!("|---|---|---|---|---|---|");
     for p in &PLANTS {
         for seed in [1u64, 2, 3] {
             let rt = tokio::runtime::Builder::new_current_thread().enable_all().start_paused(true).build().unwrap();
             let line = match rt.block_on(run(config(p, seed))) {
-                Ok(s) => {
+                Ok((s, dry)) => {
                     let cell = |s: &Score| format!("{:.2} %, {}/{}", 100.0 * s.worst, s.held, s.n);
-                    format!("| {} | {seed} | {} | {} | {} |", p.name, cell(&s[0]), cell(&s[1]), cell(&s[2]))
+                    let dry = format!("{:.2} mN m (true {:.1})", dry * 1e3, p.coulomb.unwrap_or(0.0) * 1e3);
+                    format!("| {} | {seed} | {} | {} | {} | {dry} |", p.name, cell(&s[0]), cell(&s[1]), cell(&s[2]))
                 }
-                Err(e) => format!("| {} | {seed} | failed: {} | | |", p.name, e.replace('|', "/")),
+                Err(e) => format!("| {} | {seed} | failed: {} | | | |", p.name, e.replace('|', "/")),
             };
             println!("{line}");
         }

@@ -316,8 +316,30 @@ pub fn fit_dynamic(samples: &[Sample], known: &Known, statics: &StaticFit) -> Re
             why: "the current does not lead the acceleration: check the torque constant and the current's sign",
         });
     }
+    // The inertia's interval: the least squares' one, or (if wider) the spread of the
+    // inertia fitted move by move (dry friction folded into each move's constant), which
+    // also holds what the model leaves out (stiction, the sampling) as it varies.
+    let mut inertia = Estimate::of(&f, 0);
+    let per_move: Vec<f64> = (0..rows.last().map_or(0, |r| r.m + 1))
+        .filter_map(|m| {
+            let own: Vec<&Integrated> = rows.iter().filter(|r| r.m == m).collect();
+            let x: Vec<Vec<f64>> = own.iter().map(|r| vec![r.x[0], r.x[1], r.x[3]]).collect();
+            let u: Vec<f64> = own.iter().map(|r| r.u).collect();
+            ols(&x, &u).map(|f| f.beta[0])
+        })
+        .collect();
+    if per_move.len() >= 3 {
+        let n = per_move.len() as f64;
+        let mean = per_move.iter().sum::<f64>() / n;
+        let sd = (per_move.iter().map(|j| (j - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        let half = student_t95(per_move.len() - 1) * sd / n.sqrt();
+        let value = inertia.value;
+        if half > (inertia.ci95[1] - value) {
+            inertia.ci95 = [value - half, value + half];
+        }
+    }
     Ok(DynamicFit {
-        inertia_kg_m2: Estimate::of(&f, 0),
+        inertia_kg_m2: inertia,
         friction_nm_s_per_rad: Estimate::of(&f, 1),
         coulomb_friction_nm: Estimate::of(&f, 2),
         offset_nm: f.beta[3],
@@ -327,9 +349,24 @@ pub fn fit_dynamic(samples: &[Sample], known: &Known, statics: &StaticFit) -> Re
     })
 }
 
+/// The two-sided 95 % quantile of Student's t with `dof` degrees of freedom (tabled to
+/// 10, then the normal's 1.96 approached from above).
+fn student_t95(dof: usize) -> f64 {
+    const T: [f64; 10] = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228];
+    match dof {
+        0 => f64::INFINITY,
+        1..=10 => T[dof - 1],
+        11..=20 => 2.15,
+        21..=40 => 2.05,
+        _ => 1.96,
+    }
+}
+
 /// One fast sample of `fit_dynamic`: its time, the regressors [theta - theta_0,
 /// I1[theta - theta_0], I2[sgn], t^2/2] and I2 of the measured torque less the skin's.
 struct Integrated {
+    /// Which move (in the order recorded).
+    m: usize,
     t: f64,
     x: [f64; 4],
     u: f64,
@@ -352,17 +389,29 @@ fn integrated(samples: &[Sample], known: &Known, statics: &StaticFit) -> Vec<Int
     let r = statics.travel_mm_per_rev.value / std::f64::consts::TAU / 1000.0;
     let ks = statics.skin_stiffness_n_per_mm.value;
     let mut out = Vec::new();
-    for seg in moves(samples, Phase::Dynamic) {
+    for (m, whole) in moves(samples, Phase::Dynamic).into_iter().enumerate() {
+        // The direction of motion, from the encoder over +-3 samples, none below 2 rad/s.
+        let direction = |seg: &[Sample]| -> Vec<f64> {
+            (0..seg.len())
+                .map(|k| {
+                    let (a, b) = (k.saturating_sub(3), (k + 3).min(seg.len() - 1));
+                    let dt = seg[b].t_s - seg[a].t_s;
+                    let w = if dt > 0.0 { (seg[b].counts - seg[a].counts) * rad_per_count / dt } else { 0.0 };
+                    if w.abs() < 2.0 { 0.0 } else { w.signum() }
+                })
+                .collect()
+        };
+        // Only the motion itself, from 3 samples before it starts to 3 after it stops:
+        // standing, the current that holds the drive against dry friction (stiction) is
+        // any value the friction can take, which no model term follows.
+        let d = direction(&whole);
+        let (Some(first), Some(last)) = (d.iter().position(|&x| x != 0.0), d.iter().rposition(|&x| x != 0.0)) else {
+            continue;
+        };
+        let seg = &whole[first.saturating_sub(3)..(last + 4).min(whole.len())];
         let t: Vec<f64> = seg.iter().map(|s| s.t_s).collect();
         let theta: Vec<f64> = seg.iter().map(|s| (s.counts - seg[0].counts) * rad_per_count).collect();
-        // The direction of motion, from the encoder over +-3 samples, none below 2 rad/s.
-        let sgn: Vec<f64> = (0..seg.len())
-            .map(|k| {
-                let (a, b) = (k.saturating_sub(3), (k + 3).min(seg.len() - 1));
-                let w = if t[b] > t[a] { (theta[b] - theta[a]) / (t[b] - t[a]) } else { 0.0 };
-                if w.abs() < 2.0 { 0.0 } else { w.signum() }
-            })
-            .collect();
+        let sgn = direction(seg);
         let force: Vec<f64> =
             seg.iter().map(|s| known.torque_constant_nm_per_a * s.current_a - ks * r * s.skin_mm).collect();
         let (mut i1f, mut i2f, mut i1th, mut i1s, mut i2s) = (0.0, 0.0, 0.0, 0.0, 0.0);
@@ -375,7 +424,7 @@ fn integrated(samples: &[Sample], known: &Known, statics: &StaticFit) -> Vec<Int
             i1s += 0.5 * (sgn[k] + sgn[k - 1]) * h;
             i2s += 0.5 * (p1s + i1s) * h;
             let dt = t[k] - t[0];
-            out.push(Integrated { t: t[k], x: [theta[k], i1th, i2s, 0.5 * dt * dt], u: i2f });
+            out.push(Integrated { m, t: t[k], x: [theta[k], i1th, i2s, 0.5 * dt * dt], u: i2f });
         }
     }
     out

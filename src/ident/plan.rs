@@ -138,20 +138,36 @@ pub fn gentle_moves(
     Ok(vec![legs(0.6), legs(-0.6), legs(0.0)])
 }
 
-/// The fast moves between 60 % of the window each way, three times, planned on the
-/// inertia the gentle moves measured (times 1.25): the acceleration for 60 % of the bound
-/// once the skin's current is taken out, the speed limit three quarters of a triangle's
-/// peak (so each move has a stretch at constant speed, which tells viscous friction
-/// from inertia).
+/// The fast moves between 60 % of the window each way, three times, their acceleration
+/// scaled from the gentle moves' by the current those drew: the peak current grows with
+/// the acceleration (the inertia's current, and the position loop's answer to a model
+/// inertia that is not the plant's), so the gentle moves' acceleration times
+/// (65 % of the bound - the skin's current) / (their peak - the skin's current), at most
+/// eight times theirs. The speed limit is three quarters of a triangle's peak (so each
+/// move has a stretch at constant speed, which tells viscous friction from inertia).
 pub fn fast_moves(
     o: &Options,
     config: &Config,
     scale: &Scale,
     skin_stiffness_n_per_mm: f64,
-    measured_inertia_kg_m2: f64,
+    gentle: &Leg,
+    gentle_peak_a: f64,
 ) -> Result<Vec<Leg>, PlanError> {
-    let legs = moves(o, config, scale, skin_stiffness_n_per_mm, 1.25 * measured_inertia_kg_m2)?;
+    let spring_a = spring_current(o, config, scale, skin_stiffness_n_per_mm);
+    let drawn = gentle_peak_a - spring_a;
+    let room = 0.65 * o.max_current_a - spring_a;
+    if drawn.is_nan() || drawn <= 0.0 || room <= 0.0 {
+        return Err(PlanError::NoHeadroom { bound_a: o.max_current_a, spring_a });
+    }
+    let factor = (room / drawn).min(8.0);
+    let alpha = f64::from(gentle.acceleration_rpm_s) * std::f64::consts::TAU / 60.0 * factor;
+    let legs = move_at(o, config, scale, alpha);
     Ok(vec![legs(0.6), legs(-0.6), legs(0.6), legs(-0.6), legs(0.6), legs(-0.6), legs(0.0)])
+}
+
+fn spring_current(o: &Options, config: &Config, scale: &Scale, skin_stiffness_n_per_mm: f64) -> f64 {
+    let r = scale.pitch_mm_per_rev / std::f64::consts::TAU / 1000.0;
+    skin_stiffness_n_per_mm * 0.6 * o.window_mm * r / config.motor.torque_constant_nm_per_a
 }
 
 /// A fast move to a share of the window, planned for `inertia` (kg m^2).
@@ -163,8 +179,7 @@ fn moves(
     inertia: f64,
 ) -> Result<impl Fn(f64) -> Leg, PlanError> {
     let kt = config.motor.torque_constant_nm_per_a;
-    let r = scale.pitch_mm_per_rev / std::f64::consts::TAU / 1000.0;
-    let spring_a = skin_stiffness_n_per_mm * 0.6 * o.window_mm * r / kt;
+    let spring_a = spring_current(o, config, scale, skin_stiffness_n_per_mm);
     let headroom = 0.6 * o.max_current_a - spring_a;
     if headroom <= 0.0 {
         return Err(PlanError::NoHeadroom { bound_a: o.max_current_a, spring_a });
@@ -172,14 +187,18 @@ fn moves(
     if inertia.is_nan() || inertia <= 0.0 {
         return Err(PlanError::Inertia(inertia));
     }
-    let alpha = headroom * kt / inertia;
+    Ok(move_at(o, config, scale, headroom * kt / inertia))
+}
+
+/// A fast move to a share of the window at the acceleration `alpha` (rad/s^2).
+fn move_at(o: &Options, config: &Config, scale: &Scale, alpha: f64) -> impl Fn(f64) -> Leg {
     let span_rad = scale.counts(1.2 * o.window_mm) / scale.counts_per_rev * std::f64::consts::TAU;
     let peak = (alpha * span_rad).sqrt();
     let to_rpm = 60.0 / std::f64::consts::TAU;
     let v = whole_rpm((0.75 * peak * to_rpm).min(f64::from(config.motor.max_speed_rpm)));
     let a = whole_rpm(alpha * to_rpm);
     let window = o.window_mm;
-    Ok(move |f: f64| Leg { phase: Phase::Dynamic, skin_mm: f * window, velocity_rpm: v, acceleration_rpm_s: a })
+    move |f: f64| Leg { phase: Phase::Dynamic, skin_mm: f * window, velocity_rpm: v, acceleration_rpm_s: a }
 }
 
 /// A positive speed or acceleration as the drive takes it: whole, at least 1.
@@ -218,21 +237,28 @@ mod tests {
         legs.extend(slow_moves(&o, 0.5).unwrap());
         let gentle = gentle_moves(&o, &c, &scale, 30.0).unwrap();
         legs.extend(gentle.iter().copied());
-        let fast = fast_moves(&o, &c, &scale, 30.0, 2.0 * 3.5e-6 / 1.25).unwrap();
+        // The gentle moves drew 0.2 A, of which 0.0179 A the skin's (30 N/mm x 0.18 mm x
+        // 7.96e-5 m/rad / 0.024 N m/A): the fast ones take (0.4875 - 0.0179) / (0.2 -
+        // 0.0179) = 2.579 x their acceleration.
+        let fast = fast_moves(&o, &c, &scale, 30.0, &gentle[0], 0.2).unwrap();
         legs.extend(fast.iter().copied());
         assert!(legs.iter().all(|l| l.skin_mm.abs() <= 0.8 * o.window_mm + 1e-12));
         assert_eq!(legs.last().unwrap().skin_mm, 0.0, "it ends where it started");
         // 0.5 mm/s at 0.5 mm/rev = 60 rpm.
         assert_eq!(legs[0].velocity_rpm, 60);
-        let alpha = f64::from(fast[0].acceleration_rpm_s) * std::f64::consts::TAU / 60.0;
+        // The gentle moves: at four times the model's inertia, with the skin's current,
+        // 60 % of the bound.
+        let alpha = f64::from(gentle[0].acceleration_rpm_s) * std::f64::consts::TAU / 60.0;
         let r = 0.5 / std::f64::consts::TAU / 1000.0;
-        let current = 2.0 * 3.5e-6 * alpha / 0.024 + 30.0 * 0.18 * r / 0.024;
+        let current = 4.0 * 3.5e-6 * alpha / 0.024 + 30.0 * 0.18 * r / 0.024;
         assert!((current - 0.45).abs() < 0.001, "{current}");
-        // The gentle moves: a quarter of the acceleration (four times the model's inertia
-        // against twice).
         let ratio = f64::from(fast[0].acceleration_rpm_s) / f64::from(gentle[0].acceleration_rpm_s);
-        assert!((ratio - 2.0).abs() < 0.01, "{ratio}");
-        let e = fast_moves(&Options { max_current_a: 0.01, ..o }, &c, &scale, 30.0, 3.5e-6).unwrap_err();
+        assert!((ratio - 2.579).abs() < 0.002, "{ratio}");
+        // Never more than eight times the gentle moves' acceleration.
+        let far = fast_moves(&o, &c, &scale, 30.0, &gentle[0], 0.02).unwrap();
+        let ratio = f64::from(far[0].acceleration_rpm_s) / f64::from(gentle[0].acceleration_rpm_s);
+        assert!((ratio - 8.0).abs() < 0.01, "{ratio}");
+        let e = fast_moves(&Options { max_current_a: 0.01, ..o }, &c, &scale, 30.0, &gentle[0], 0.2).unwrap_err();
         assert!(matches!(e, PlanError::NoHeadroom { .. }), "{e}");
     }
 }

@@ -198,12 +198,12 @@ async fn run(s: &mut Session<'_>, config: &Config, opts: &Options, home: bool) -
     let measured =
         Scale { pitch_mm_per_rev: statics.travel_mm_per_rev.value, divider: statics.divider, counts_per_rev: cpr };
     let ks = statics.skin_stiffness_n_per_mm.value;
-    let legs = plan::gentle_moves(opts, config, &measured, ks).map_err(plan_err)?;
-    fast_stage(s, &legs, &measured, 2).await?;
-    let gentle =
-        crate::ident::fit::fit_dynamic(s.samples(), &known(legs[0].velocity_rpm, ks), &statics).map_err(fit_err)?;
-    tracing::info!("node {node}: gentle fast moves: inertia {:.3e} kg m^2", gentle.inertia_kg_m2.value);
-    let legs = plan::fast_moves(opts, config, &measured, ks, gentle.inertia_kg_m2.value).map_err(plan_err)?;
+    let gentle = plan::gentle_moves(opts, config, &measured, ks).map_err(plan_err)?;
+    let from = s.next_leg();
+    fast_stage(s, &gentle, &measured, 2).await?;
+    let peak = s.samples().iter().filter(|x| x.leg >= from).map(|x| x.current_a.abs()).fold(0.0, f64::max);
+    tracing::info!("node {node}: gentle fast moves: {peak:.3} A at most");
+    let legs = plan::fast_moves(opts, config, &measured, ks, &gentle[0], peak).map_err(plan_err)?;
     fast_stage(s, &legs, &measured, 4).await?;
     let dynamics = crate::ident::fit::fit_dynamic(
         s.samples(),
