@@ -160,7 +160,7 @@ fn slow_moves(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
 const SLOW_GAP_S: f64 = 50e-3;
 
 /// How many moves of `phase` from leg `from` on can be integrated (no gap longer than
-/// [`MOVE_GAP_S`]): the executor repeats fast moves whose feedback had holes.
+/// 5 ms): the executor repeats fast moves whose feedback had holes.
 pub fn usable_moves(samples: &[Sample], phase: Phase, from_leg: u32) -> usize {
     moves(samples, phase).iter().filter(|m| m[0].leg >= from_leg).count()
 }
@@ -297,7 +297,10 @@ pub fn fit_static(samples: &[Sample], known: &Known) -> Result<StaticFit, FitErr
 
 /// The torque balance of the fast moves, J theta'' = k_t i - k_s r y - B omega - T_c
 /// sgn(omega) - c, integrated twice over each move from rest:
-///   I2[k_t i - k_s r y] = J (theta - theta_0) + B I1[theta - theta_0] + T_c I2[sgn] + c t^2/2,
+/// ```text
+///   I2[k_t i - k_s r y] = J (theta - theta_0) + B I1[theta - theta_0] + T_c I2[sgn] + c t^2/2
+/// ```
+///
 /// where I1, I2 are the first and second integrals from the move's start (trapezoids on
 /// the SYNCs' own times). Integrating, not differentiating, the encoder: a sample taken
 /// one drive cycle early or late (the host's SYNC against the drive's 1 ms cycle) moves an
