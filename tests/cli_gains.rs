@@ -225,28 +225,21 @@ fn gains_says_when_the_simulated_plant_is_not_the_model() {
 }
 
 /// In host_cascade the drive's velocity PI is judged by its sampled margins, not by a raw
-/// step's overshoot: an inner-loop PI with its zero at a quarter of its crossover
-/// overshoots the raw step by 25 % and passes (PM 45.5 deg), and it fixes the IMC PI's
-/// failing pitch x 2 line; one with five times the P is refused by the margins.
+/// step's overshoot: the shipped inner-loop PI (zero at a quarter of its crossover)
+/// overshoots the raw step by 25 % and passes (PM 45.5 deg); one with five times the P is
+/// refused by the margins.
 #[test]
 fn host_cascade_judges_the_velocity_pi_by_its_margins() {
     let dir = tempfile::tempdir().unwrap();
-    let imc = "method = \"imc\"\nbandwidth_rad_s = 200.0";
-    let gains = |kp: &str, ki: &str| {
-        let cfg = config_with(dir.path(), imc, &format!("method = \"explicit\"\nkp = {kp}\nki = {ki}"));
-        morphd(&["gains", "--strategy", "host_cascade", "--config", cfg.to_str().unwrap()])
-    };
+    let shipped = "method = \"inner_loop\"\nbandwidth_rad_s = 200.0";
     let out = morphd(&["gains", "--strategy", "host_cascade"]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let stdout = text(&out.stdout);
-    assert!(stdout.contains("speed loop margins") && stdout.contains("phase margin 59.8 deg"), "{stdout}");
-    assert!(stdout.contains("mechanism.travel_mm_per_rev x2 (1): FAILS"), "the IMC zero's weakness: {stdout}");
-    let out = gains("0.029167", "1.458");
-    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
-    let stdout = text(&out.stdout);
+    assert!(stdout.contains("speed loop margins") && stdout.contains("phase margin 45.5 deg"), "{stdout}");
     assert!(stdout.contains("speed     stable, overshoot 25.1 %"), "{stdout}");
     assert!(stdout.contains("mechanism.travel_mm_per_rev x2 (1): passes"), "{stdout}");
-    let out = gains("0.15", "0.125");
+    let cfg = config_with(dir.path(), shipped, "method = \"explicit\"\nkp = 0.15\nki = 0.125");
+    let out = morphd(&["gains", "--strategy", "host_cascade", "--config", cfg.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(5));
     assert!(
         text(&out.stderr).contains("the gain check: speed loop margins: nominal plant: does not settle"),
@@ -255,24 +248,35 @@ fn host_cascade_judges_the_velocity_pi_by_its_margins() {
     );
 }
 
-/// `[gains.speed] method = "inner_loop"`: the speed PI designed as the cascade's inner
-/// loop (zero at a quarter of the crossover): 1458 and 292 EPOS units at 200 rad/s, and in
-/// host_cascade it passes the check and the pitch x 2 line the IMC PI fails; the other
-/// loops refuse the method with what they take.
+/// `[gains.speed] method = "inner_loop"`, the shipped speed PI: 1458 and 292 EPOS units at
+/// 200 rad/s. The paper's IMC rule stays as `method = "imc"` (1458 and 5 units): harmless
+/// in drive_position, where an EPOS2 does not run its speed loop, and refused in
+/// host_cascade by the pitch x 2 line its zero at B/J fails (a sensitivity line that fails
+/// is a refusal). The other loops refuse the method with what they take.
 #[test]
 fn the_inner_loop_speed_pi_passes_where_the_imc_zero_is_weak() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config_with(
-        dir.path(),
-        "method = \"imc\"\nbandwidth_rad_s = 200.0",
-        "method = \"inner_loop\"\nbandwidth_rad_s = 200.0",
-    );
-    let out = morphd(&["gains", "--strategy", "host_cascade", "--config", cfg.to_str().unwrap()]);
+    let out = morphd(&["gains"]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let stdout = text(&out.stdout);
     assert!(stdout.contains("0x60F9:01") && stdout.contains(" 1458 ") && stdout.contains(" 292 "), "{stdout}");
-    assert!(stdout.contains("mechanism.travel_mm_per_rev x2 (1): passes"), "{stdout}");
-    assert!(stdout.contains("phase margin 45.5 deg"), "{stdout}");
+    let imc = config_with(
+        dir.path(),
+        "method = \"inner_loop\"\nbandwidth_rad_s = 200.0",
+        "method = \"imc\"\nbandwidth_rad_s = 200.0",
+    );
+    let out = morphd(&["gains", "--config", imc.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "drive_position: {}", text(&out.stderr));
+    let out = morphd(&["gains", "--strategy", "host_cascade", "--config", imc.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(5));
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("mechanism.travel_mm_per_rev x2 (1): FAILS"), "the IMC zero's weakness: {stdout}");
+    assert!(stdout.contains("phase margin 59.8 deg"), "its margins alone pass: {stdout}");
+    assert!(
+        text(&out.stderr).contains("the gain check: with mechanism.travel_mm_per_rev x2 (1): position loop"),
+        "{}",
+        text(&out.stderr)
+    );
     let cfg = config_with(
         dir.path(),
         "method = \"pole_placement\"\nbandwidth_rad_s = 60.0",

@@ -77,9 +77,9 @@ async fn gain(h: &BusHandle, at: ObjectIndex, v: i64) -> Result<(), RequestError
 }
 
 /// The gains configs/wing.toml converts to (what commissioning writes): current PI
-/// 359/66, speed PI 1458/5, position PID 158/404/327 with feedforward 125/146.
+/// 359/66, speed PI 1458/292, position PID 158/404/327 with feedforward 125/146.
 async fn wing_gains(h: &BusHandle) {
-    for (at, v) in [(o(0x60F6, 1), 359), (o(0x60F6, 2), 66), (o(0x60F9, 1), 1458), (o(0x60F9, 2), 5)] {
+    for (at, v) in [(o(0x60F6, 1), 359), (o(0x60F6, 2), 66), (o(0x60F9, 1), 1458), (o(0x60F9, 2), 292)] {
         gain(h, at, v).await.unwrap();
     }
     for (at, v) in [(o(0x60FB, 1), 158), (o(0x60FB, 2), 404), (o(0x60FB, 3), 327)] {

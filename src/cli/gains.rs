@@ -112,7 +112,7 @@ pub fn render_check(c: &crate::sim::check::GainCheck) -> String {
     if let Some(m) = &c.margins {
         out += &render_margins(m);
     }
-    out += "sensitivity (assumptions the paper does not give, halved and doubled):\n";
+    out += "sensitivity (assumptions the paper does not give, halved and doubled; a failing line refuses the set):\n";
     for s in &c.sensitivity {
         let verdict = if s.pass { "passes".to_string() } else { format!("FAILS: {}", s.failures.join("; ")) };
         out += &format!("  {} x{} ({}): {verdict}\n", s.assumption, s.factor, s.value);

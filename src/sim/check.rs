@@ -106,10 +106,13 @@ pub struct GainCheck {
 }
 
 impl GainCheck {
-    /// The configured set passes: every loop's simulation and the position loop's margins
-    /// (the sensitivity lines inform; they do not refuse yet).
+    /// The configured set passes: every loop's simulation, the sampled loop's margins, and
+    /// every sensitivity line (an assumption halved or doubled under which a loop fails is
+    /// a refusal: the set rests on a value the paper does not give).
     pub fn pass(&self) -> bool {
-        self.loops.iter().all(LoopVerdict::pass) && self.margins.as_ref().is_none_or(|m| m.failures.is_empty())
+        self.loops.iter().all(LoopVerdict::pass)
+            && self.margins.as_ref().is_none_or(|m| m.failures.is_empty())
+            && self.sensitivity.iter().all(|s| s.pass)
     }
 
     /// Every failure, with its loop: for refusals and reports.
@@ -117,7 +120,12 @@ impl GainCheck {
         let loops = self.loops.iter().flat_map(|l| l.failures.iter().map(move |f| format!("{} loop: {f}", l.loop_)));
         let margins =
             self.margins.iter().flat_map(|m| m.failures.iter().map(move |f| format!("{} loop margins: {f}", m.loop_)));
-        loops.chain(margins).collect()
+        let sensitivity = self
+            .sensitivity
+            .iter()
+            .filter(|s| !s.pass)
+            .map(|s| format!("with {} x{} ({}): {}", s.assumption, s.factor, s.value, s.failures.join("; ")));
+        loops.chain(margins).chain(sensitivity).collect()
     }
 }
 

@@ -296,7 +296,7 @@ mod tests {
         assert!(samples.iter().all(|s| s.voltage_v.abs() <= c.motor.supply_v + 1e-9));
         let paper = crate::config::parse(
             &crate::config::WING_TOML.replace(
-                "method = \"imc\"\nbandwidth_rad_s = 200.0",
+                "method = \"inner_loop\"\nbandwidth_rad_s = 200.0",
                 "method = \"explicit\"\nkp = 1.3071\nki = 1.1203",
             ),
             "paper",

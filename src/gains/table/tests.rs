@@ -133,7 +133,7 @@ fn builtin_wing_config_is_commissionable() {
     // 2572.5 V/(A s) with the drive's 39.1 per unit (the paper's 3.91 would give 658).
     assert_eq!(row(&rows, Loop::Current, Term::I).epos, 66);
     assert_eq!(row(&rows, Loop::Speed, Term::P).epos, 1458);
-    assert_eq!(row(&rows, Loop::Speed, Term::I).epos, 5);
+    assert_eq!(row(&rows, Loop::Speed, Term::I).epos, 292);
     // The position PID by pole placement at 60 rad/s (gains::imc::position_pid).
     let pos: Vec<i64> = [Term::P, Term::I, Term::D, Term::Vff, Term::Aff]
         .into_iter()

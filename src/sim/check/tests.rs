@@ -79,13 +79,28 @@ fn host_cascade_passes_and_its_host_loop_is_the_slow_one() {
     assert!(c.pass(), "{:?}", c.failures());
     assert_eq!(c.loops.len(), 3);
     let speed = verdict(&c, Loop::Speed);
-    // IMC on the speed at 200 rad/s: settles in tens of ms; x4 on its gains still settles.
-    assert!(speed.settling_ms.unwrap() < 50.0, "{speed:?}");
+    // The inner-loop PI at 200 rad/s (zero at 50 rad/s): settles in tens of ms.
+    assert!(speed.settling_ms.unwrap() < 100.0, "{speed:?}");
     let host = verdict(&c, Loop::Position);
     assert!(host.test.contains("host's P loop"), "{host:?}");
-    // K_Pp = 2 1/s is a 0.5 s lag, and the IMC speed PI's weak load rejection (its zero on
-    // B/J) makes the skin creep in: seconds, not the drive PID's profile-limited 1.4 s.
-    assert!(host.settling_ms.unwrap() > 2000.0, "{host:?}");
+    // K_Pp = 2 1/s is a 0.5 s lag: about four time constants to 2 % (1.97 s), the speed
+    // loop's rejection of the skin's load fast enough to add nothing visible.
+    let settle = host.settling_ms.unwrap();
+    assert!((1800.0..2200.0).contains(&settle), "{host:?}");
+}
+
+/// The paper's IMC speed PI (zero at B/J) in host_cascade: with the pitch doubled the
+/// host's loop does not settle, and that sensitivity line refuses the set, by name.
+#[test]
+fn the_imc_speed_pi_is_refused_in_host_cascade_by_its_pitch_line() {
+    let mut config = crate::config::builtin();
+    config.control.strategy = Strategy::HostCascade;
+    config.gains.speed = crate::model::gains::LoopSpec::Imc { bandwidth_rad_s: 200.0 };
+    let c = check(&config, &od()).unwrap();
+    assert!(!c.pass());
+    let f = c.failures();
+    assert!(f.iter().any(|f| f.starts_with("with mechanism.travel_mm_per_rev x2 (1)")), "{f:?}");
+    assert!(c.loops.iter().all(LoopVerdict::pass), "only the sensitivity fails: {f:?}");
 }
 
 #[test]
