@@ -60,6 +60,15 @@ fn json_has_the_documented_fields() {
     let pos = loops.iter().find(|l| l["loop"] == "position").unwrap();
     assert_eq!(pos["following_error_limit_counts"], 6000);
     assert_eq!(doc["check"]["sensitivity"].as_array().unwrap().len(), 4);
+    // The position loop's time responses, every figure.
+    let responses = doc["check"]["responses"]["responses"].as_array().unwrap();
+    assert_eq!(responses.len(), 6);
+    for r in responses {
+        for key in ["name", "test", "peak", "peak_unit", "settling_ms", "failures", "informative"] {
+            assert!(r.get(key).is_some(), "{key} missing in {r}");
+        }
+    }
+    assert!(doc["check"]["margins"]["plants"].as_array().is_some_and(|p| p.len() == 8), "{}", doc["check"]["margins"]);
 }
 
 #[test]

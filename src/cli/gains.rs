@@ -112,10 +112,40 @@ pub fn render_check(c: &crate::sim::check::GainCheck) -> String {
     if let Some(m) = &c.margins {
         out += &render_margins(m);
     }
+    if let Some(r) = &c.responses {
+        out += &render_responses(r);
+    }
     out += "sensitivity (assumptions the paper does not give, halved and doubled; a failing line refuses the set):\n";
     for s in &c.sensitivity {
         let verdict = if s.pass { "passes".to_string() } else { format!("FAILS: {}", s.failures.join("; ")) };
         out += &format!("  {} x{} ({}): {verdict}\n", s.assumption, s.factor, s.value);
+    }
+    out
+}
+
+/// The position loop's time responses, one a line, with what they rest on.
+fn render_responses(r: &crate::sim::check::responses::Responses) -> String {
+    let mut out = String::from(
+        "position loop responses (the drive's regulators at the model plant, no profile; the last of each pair without anti-windup, shown, not judged):\n",
+    );
+    for x in &r.responses {
+        let settles = x.settling_ms.map_or("does not settle".to_string(), |ms| format!("settles in {ms:.0} ms"));
+        let peak = match x.peak_unit {
+            "%" => format!("overshoot {:.1} %", x.peak),
+            "counts" => format!("peak deviation {:.1} counts", x.peak),
+            _ => format!("overshoot {:.4} mm", x.peak),
+        };
+        let verdict = if x.informative {
+            "shown".to_string()
+        } else if x.failures.is_empty() {
+            "ok".to_string()
+        } else {
+            format!("FAILS: {}", x.failures.join("; "))
+        };
+        out += &format!("  {:<32} {peak}, {settles}: {verdict}\n            ({})\n", x.name, x.test);
+    }
+    for a in &r.rests_on {
+        out += &format!("  rests on: {a}\n");
     }
     out
 }

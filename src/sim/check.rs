@@ -103,6 +103,9 @@ pub struct GainCheck {
     pub sensitivity: Vec<Sensitivity>,
     /// `drive_position`: the margins of the drive's sampled position loop.
     pub margins: Option<margins::MarginCheck>,
+    /// `drive_position`: the position loop's raw step, load step, jam release and
+    /// saturating step.
+    pub responses: Option<responses::Responses>,
 }
 
 impl GainCheck {
@@ -113,6 +116,7 @@ impl GainCheck {
         self.loops.iter().all(LoopVerdict::pass)
             && self.margins.as_ref().is_none_or(|m| m.failures.is_empty())
             && self.sensitivity.iter().all(|s| s.pass)
+            && self.responses.as_ref().is_none_or(|r| r.failures().next().is_none())
     }
 
     /// Every failure, with its loop: for refusals and reports.
@@ -125,7 +129,8 @@ impl GainCheck {
             .iter()
             .filter(|s| !s.pass)
             .map(|s| format!("with {} x{} ({}): {}", s.assumption, s.factor, s.value, s.failures.join("; ")));
-        loops.chain(margins).chain(sensitivity).collect()
+        let responses = self.responses.iter().flat_map(|r| r.failures().map(|f| format!("position loop {f}")));
+        loops.chain(margins).chain(sensitivity).chain(responses).collect()
     }
 }
 
@@ -436,7 +441,8 @@ pub fn check(config: &Config, od: &Arc<ObjectDictionary>) -> Result<GainCheck, G
     }
     let rows = gain_table(&config.gains.resolve(&config.motor), &config.factors, od)?;
     let margins = Some(margins::check(config, &rows));
-    Ok(GainCheck { strategy: config.control.strategy, loops, sensitivity, margins })
+    let responses = (config.control.strategy == Strategy::DrivePosition).then(|| responses::check(config, &rows));
+    Ok(GainCheck { strategy: config.control.strategy, loops, sensitivity, margins, responses })
 }
 
 fn sensitivity_line(
@@ -467,6 +473,7 @@ fn sensitivity_line(
 }
 
 pub mod margins;
+pub mod responses;
 
 #[cfg(test)]
 mod tests;

@@ -26,6 +26,14 @@ pub fn pi_step(integral: &mut f64, kp: f64, ki_per_step: f64, e: f64, extra: f64
     out
 }
 
+/// As [`pi_step`], but integrating through the saturation: a regulator without
+/// anti-windup (the gain check's counterfactual, to show what a verdict owes to it).
+pub fn pi_step_winding(integral: &mut f64, kp: f64, ki_per_step: f64, e: f64, extra: f64, limit: f64) -> f64 {
+    let (out, _) = saturate(kp * e + *integral + extra, limit);
+    *integral += ki_per_step * e;
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

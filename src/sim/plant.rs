@@ -103,6 +103,8 @@ pub struct Physics {
     pub motion: Motion,
     /// Rotor held still (a jam, or the locked-rotor test).
     pub locked: bool,
+    /// A load torque on the shaft besides the skin's, N m (the gain check's load step).
+    pub external_torque_nm: f64,
     dt: f64,
     elec_decay: f64,
 }
@@ -110,7 +112,7 @@ pub struct Physics {
 impl Physics {
     pub fn new(plant: Plant, dt_s: f64) -> Physics {
         let elec_decay = (-dt_s * plant.motor.resistance_ohm / plant.motor.inductance_h).exp();
-        Physics { plant, motion: Motion::default(), locked: false, dt: dt_s, elec_decay }
+        Physics { plant, motion: Motion::default(), locked: false, external_torque_nm: 0.0, dt: dt_s, elec_decay }
     }
 
     pub fn dt_s(&self) -> f64 {
@@ -150,7 +152,7 @@ impl Physics {
         }
         // Mechanical part: J dw/dt = k_t i - B w - T_l (semi-implicit Euler, stable for any B).
         let load = p.load_torque_nm(s.angle_rad * p.travel_mm_per_rad);
-        let torque = m.torque_constant_nm_per_a * s.current_a - load;
+        let torque = m.torque_constant_nm_per_a * s.current_a - load - self.external_torque_nm;
         s.speed_rad_s =
             (s.speed_rad_s + dt * torque / m.inertia_kg_m2) / (1.0 + dt * m.friction_nm_s_per_rad / m.inertia_kg_m2);
         // Dry friction: it takes up to its torque's worth of speed per step, and holds a

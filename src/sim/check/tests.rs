@@ -110,3 +110,43 @@ fn a_limit_cycle_shows_around_the_trend_and_a_creep_does_not() {
     let cycle: Vec<(f64, f64)> = (0..100).map(|k| (k as f64 * 0.01, 1.0 + 0.01 * (k as f64).sin())).collect();
     assert!(tail_pk_pk(&cycle, 0.0) > 0.015);
 }
+
+/// The shipped position PID in time: a raw step of 20 counts overshoots by about a
+/// quarter (PM 43.9 deg), a load step and a jam release are taken back within 0.2 s; the
+/// drive's anti-windup is what keeps the jam release and the saturating step tame
+/// (without it the release overshoots ten times further), and only the runs with it judge.
+#[test]
+fn the_shipped_position_pid_in_time_and_what_it_owes_to_anti_windup() {
+    let config = crate::config::builtin();
+    let c = check(&config, &od()).unwrap();
+    let r = c.responses.as_ref().expect("drive_position has responses");
+    let get = |name: &str| r.responses.iter().find(|x| x.name == name).unwrap_or_else(|| panic!("{name}"));
+    let raw = get("raw step");
+    assert!((20.0..35.0).contains(&raw.peak), "{raw:?}");
+    assert!(raw.settling_ms.unwrap() < 300.0, "{raw:?}");
+    let load = get("load step");
+    assert!(load.peak > 2.0 && load.settling_ms.unwrap() < 300.0, "{load:?}");
+    let (with, without) = (get("jam release"), get("jam release, no anti-windup"));
+    assert!(without.peak > 5.0 * with.peak, "{with:?} {without:?}");
+    assert!(without.informative && !with.informative);
+    let (with, without) = (get("saturating step"), get("saturating step, no anti-windup"));
+    assert!(without.peak > 3.0 * with.peak, "{with:?} {without:?}");
+    assert!(c.pass(), "{:?}", c.failures());
+}
+
+/// A position D so small the margins leave 6.6 deg: its raw step rings past the 60 % limit
+/// (the issue measured 91 %), a failure of its own beside the margins'.
+#[test]
+fn a_raw_step_that_rings_is_refused() {
+    let mut config = crate::config::builtin();
+    config.gains.position = crate::model::gains::LoopSpec::Explicit(crate::model::gains::SiLoop {
+        kp: 1.575,
+        ki: 31.5,
+        kd: 0.008,
+        velocity_ff: 0.000125,
+        acceleration_ff: 0.000146,
+    });
+    let c = check(&config, &od()).unwrap();
+    let f = c.failures();
+    assert!(f.iter().any(|f| f.starts_with("position loop raw step: overshoot") && f.contains("> 60 %")), "{f:?}");
+}

@@ -90,6 +90,11 @@ impl Axis {
         DriveGains { current: self.current.gains, velocity: self.velocity.gains, position: self.position.gains }
     }
 
+    /// The position regulator without anti-windup (`PositionRegulator::winding`).
+    pub fn set_position_winding(&mut self, on: bool) {
+        self.position.winding = on;
+    }
+
     pub fn rad_per_count(&self) -> f64 {
         self.rad_per_count
     }

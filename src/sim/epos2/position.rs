@@ -9,7 +9,7 @@
 
 use super::MOTION_PERIOD_S;
 use super::gains::PositionGains;
-use crate::sim::control::pi_step;
+use crate::sim::control::{pi_step, pi_step_winding};
 
 #[derive(Debug, Clone, Default)]
 pub struct PositionRegulator {
@@ -17,6 +17,9 @@ pub struct PositionRegulator {
     integral_a: f64,
     previous_error_rad: Option<f64>,
     pending_a: f64,
+    /// Integrate through the current limit (no anti-windup): not what the simulated
+    /// drive does (ASSUMPTION: an EPOS2 has anti-windup), the gain check's counterfactual.
+    pub winding: bool,
 }
 
 impl PositionRegulator {
@@ -48,7 +51,8 @@ impl PositionRegulator {
         let extra = g.kd_a_s_per_rad * de
             + g.velocity_ff_a_s_per_rad * velocity_rad_s
             + g.acceleration_ff_a_s2_per_rad * acceleration_rad_s2;
-        let out = pi_step(&mut self.integral_a, g.kp_a_per_rad, g.ki_a_per_rad_s * MOTION_PERIOD_S, e, extra, limit_a);
+        let step = if self.winding { pi_step_winding } else { pi_step };
+        let out = step(&mut self.integral_a, g.kp_a_per_rad, g.ki_a_per_rad_s * MOTION_PERIOD_S, e, extra, limit_a);
         std::mem::replace(&mut self.pending_a, out)
     }
 }
