@@ -130,6 +130,50 @@ async fn a_stop_signal_quick_stops_the_drive_and_gives_back_what_was_changed() {
     assert_eq!(read(0x6085, 0, DataType::Unsigned32).await, i128::from(config.profile.quick_stop_deceleration_rpm_s));
 }
 
+/// A hardware E-stop (a quick-stop input, as `[[digital_inputs]]` wires it) in the middle of
+/// the slow moves: the drive stops by itself, identify sees it leave operation enabled,
+/// names it and gives the drive back; it moves no more.
+#[tokio::test(start_paused = true)]
+async fn a_hardware_quick_stop_ends_the_identification_with_the_reason() {
+    let mut config = plant_config();
+    config.digital_inputs = vec![morphd::config::DigitalInput {
+        pin: 6,
+        function: morphd::config::InputFunction::QuickStop,
+        active_low: false,
+    }];
+    let (h, sims, od) = rig(&config, true).await;
+    let node = config.drives[3].node_id;
+    let mut tap = h.tap().unwrap();
+    let handle = sims.clone();
+    // 1,500 TPDO2s in (the slow moves), the input goes high.
+    tokio::spawn(async move {
+        let mut seen = 0u32;
+        while let Some(t) = tap.recv().await {
+            if t.direction == TapDirection::Rx
+                && t.canopen().is_some_and(|f| f.raw_id() == 0x280 + u16::from(node.get()))
+            {
+                seen += 1;
+                if seen == 1500 {
+                    handle.inject(node, morphd::model::faults::Fault::parse("input:6:high").unwrap());
+                }
+            }
+        }
+    });
+    let stop = Arc::new(AtomicBool::new(false));
+    let e =
+        identify_drive(&h, &config, &od, &config.drives[3], &Options::defaults(&config), Referencing::HomeHere, stop)
+            .await
+            .unwrap_err();
+    assert!(matches!(e, IdentifyError::DriveStopped { .. }), "{e}");
+    assert!(e.to_string().contains("left operation enabled by itself"), "{e}");
+    let before = sims.snapshot(node).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let after = sims.snapshot(node).await.unwrap();
+    assert_ne!(after.state, State::OperationEnabled, "{after:?}");
+    assert!((after.position_mm - before.position_mm).abs() < 1e-3, "{before:?} {after:?}");
+    assert!(after.skin_mm.abs() <= 0.3, "{after:?}");
+}
+
 /// A pitch five times the configured one makes the probe's quarter window more than the
 /// window: the guard stops the drive before the edge by its braking distance, and it
 /// comes to rest inside the window.
