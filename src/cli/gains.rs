@@ -126,11 +126,12 @@ pub fn render_check(c: &crate::sim::check::GainCheck) -> String {
 /// The position loop's time responses, one a line, with what they rest on.
 fn render_responses(r: &crate::sim::check::responses::Responses) -> String {
     let mut out = String::from(
-        "position loop responses (the drive's regulators at the model plant, no profile; the last of each pair without anti-windup, shown, not judged):\n",
+        "responses in time (the drive's regulators at the model plant, no profile; the last of each pair without anti-windup, shown, not judged):\n",
     );
     for x in &r.responses {
         let settles = x.settling_ms.map_or("does not settle".to_string(), |ms| format!("settles in {ms:.0} ms"));
         let peak = match x.peak_unit {
+            "%" if x.name == "speed: load step" => format!("dip {:.1} %", x.peak),
             "%" => format!("overshoot {:.1} %", x.peak),
             "counts" => format!("peak deviation {:.1} counts", x.peak),
             _ => format!("overshoot {:.4} mm", x.peak),
@@ -142,7 +143,7 @@ fn render_responses(r: &crate::sim::check::responses::Responses) -> String {
         } else {
             format!("FAILS: {}", x.failures.join("; "))
         };
-        out += &format!("  {:<32} {peak}, {settles}: {verdict}\n            ({})\n", x.name, x.test);
+        out += &format!("  {:<39} {peak}, {settles}: {verdict}\n            ({})\n", x.name, x.test);
     }
     for a in &r.rests_on {
         out += &format!("  rests on: {a}\n");

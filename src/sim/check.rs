@@ -103,8 +103,9 @@ pub struct GainCheck {
     pub sensitivity: Vec<Sensitivity>,
     /// `drive_position`: the margins of the drive's sampled position loop.
     pub margins: Option<margins::MarginCheck>,
-    /// `drive_position`: the position loop's raw step, load step, jam release and
-    /// saturating step.
+    /// The time responses of the loop the drive closes outermost: `drive_position` the
+    /// position PID's raw step, load step, jam release and saturating step; `host_cascade`
+    /// the velocity PI's load step, jam release and saturating step.
     pub responses: Option<responses::Responses>,
 }
 
@@ -129,7 +130,7 @@ impl GainCheck {
             .iter()
             .filter(|s| !s.pass)
             .map(|s| format!("with {} x{} ({}): {}", s.assumption, s.factor, s.value, s.failures.join("; ")));
-        let responses = self.responses.iter().flat_map(|r| r.failures().map(|f| format!("position loop {f}")));
+        let responses = self.responses.iter().flat_map(|r| r.failures().map(|f| format!("response: {f}")));
         loops.chain(margins).chain(sensitivity).chain(responses).collect()
     }
 }
@@ -441,7 +442,10 @@ pub fn check(config: &Config, od: &Arc<ObjectDictionary>) -> Result<GainCheck, G
     }
     let rows = gain_table(&config.gains.resolve(&config.motor), &config.factors, od)?;
     let margins = Some(margins::check(config, &rows));
-    let responses = (config.control.strategy == Strategy::DrivePosition).then(|| responses::check(config, &rows));
+    let responses = Some(match config.control.strategy {
+        Strategy::DrivePosition => responses::check(config, &rows),
+        Strategy::HostCascade => responses::check_speed(config, &rows),
+    });
     Ok(GainCheck { strategy: config.control.strategy, loops, sensitivity, margins, responses })
 }
 

@@ -55,9 +55,10 @@ impl Responses {
 }
 
 fn axis(config: &Config, rows: &[GainRow], winding: bool) -> Axis {
-    let units = |t| rows.iter().find(|r| r.loop_ == Loop::Position && r.term == t).map_or(0.0, |r| r.epos as f64);
+    let units = |l, t| rows.iter().find(|r| r.loop_ == l && r.term == t).map_or(0.0, |r| r.epos as f64);
     let f = Factors::EPOS2;
-    let k = |t| units(t) * factor_of(&f, Loop::Position, t);
+    let k = |t| units(Loop::Position, t) * factor_of(&f, Loop::Position, t);
+    let kv = |t| units(Loop::Speed, t) * factor_of(&f, Loop::Speed, t);
     let mut a = Axis::new(
         Plant::from_config(config),
         config.sim.time_step.as_secs_f64(),
@@ -69,8 +70,11 @@ fn axis(config: &Config, rows: &[GainRow], winding: bool) -> Axis {
     g.position.kd_a_s_per_rad = k(Term::D);
     g.position.velocity_ff_a_s_per_rad = k(Term::Vff);
     g.position.acceleration_ff_a_s2_per_rad = k(Term::Aff);
+    g.velocity.kp_a_s_per_rad = kv(Term::P);
+    g.velocity.ki_a_per_rad = kv(Term::I);
     a.set_gains(g);
     a.set_position_winding(winding);
+    a.set_velocity_winding(winding);
     a.current_limit_a = f64::from(config.motor.max_current_ma) / 1000.0;
     a
 }
@@ -217,6 +221,110 @@ fn saturating_step(config: &Config, rows: &[GainRow], winding: bool) -> Response
         settling_ms: settling,
         failures,
         informative: winding,
+    }
+}
+
+/// The speed over the last 10 ms (rad/s), as the speed loop's test reads it.
+fn speeds(angles: &[f64]) -> Vec<(f64, f64)> {
+    (10..angles.len()).map(|i| (i as f64 * MOTION_PERIOD_S, (angles[i] - angles[i - 10]) / 0.01)).collect()
+}
+
+/// The velocity PI (host_cascade) at the profile velocity, unloaded: a load step, a jam
+/// release, and a step to ten times the profile velocity that the current limit holds
+/// (the last two also without anti-windup).
+fn speed_run(config: &Config, rows: &[GainRow], what: SpeedTest, winding: bool) -> Response {
+    let mut c = config.clone();
+    c.sim.skin_stiffness_n_per_mm = 0.0;
+    let mut a = axis(&c, rows, winding);
+    let w = f64::from(c.profile.velocity_rpm) * std::f64::consts::TAU / 60.0;
+    let demand = if what == SpeedTest::Saturating { 10.0 * w } else { w };
+    let run = |a: &mut Axis, n: usize, out: &mut Vec<f64>| {
+        for _ in 0..n {
+            a.run_motion_period(Setpoint::Velocity { demand_rad_s: demand, acceleration_rad_s2: 0.0 });
+            out.push(a.physics.motion.angle_rad);
+        }
+    };
+    let mut angles = Vec::new();
+    let torque = Plant::from_config(config).load_torque_nm(1.0);
+    match what {
+        SpeedTest::Load => {
+            run(&mut a, 300, &mut angles);
+            angles.clear();
+            a.physics.external_torque_nm = torque;
+        }
+        SpeedTest::Jam => {
+            a.physics.locked = true;
+            run(&mut a, 500, &mut angles);
+            angles.clear();
+            a.physics.locked = false;
+        }
+        SpeedTest::Saturating => {}
+    }
+    run(&mut a, 1500, &mut angles);
+    let s = speeds(&angles);
+    let band = 0.05 * demand;
+    let (peak, settling) = match what {
+        SpeedTest::Load => {
+            let dip = s.iter().map(|&(_, v)| (demand - v).max(0.0)).fold(0.0, f64::max);
+            let back = s
+                .iter()
+                .rposition(|&(_, v)| (v - demand).abs() > band)
+                .map_or(Some(0.0), |k| (k + 1 < s.len()).then(|| s[k + 1].0 * 1000.0));
+            (100.0 * dip / demand, back)
+        }
+        _ => figures(&s, 0.0, demand, band),
+    };
+    let mut failures = Vec::new();
+    settled_within("the speed", settling, &mut failures);
+    let without = if winding { ", without anti-windup" } else { "" };
+    let (name, test) = match what {
+        SpeedTest::Load => (
+            "speed: load step",
+            format!(
+                "at the profile velocity, a load of {:.2} mN m (the skin's force at 1 mm) steps on; the peak is the dip",
+                torque * 1e3
+            ),
+        ),
+        SpeedTest::Jam if winding => (
+            "speed: jam release, no anti-windup",
+            format!("the rotor held 0.5 s at the profile velocity's demand, then released{without}"),
+        ),
+        SpeedTest::Jam => {
+            ("speed: jam release", "the rotor held 0.5 s at the profile velocity's demand, then released".to_string())
+        }
+        SpeedTest::Saturating if winding => (
+            "speed: saturating step, no anti-windup",
+            format!("a step to ten times the profile velocity, held by the current limit{without}"),
+        ),
+        SpeedTest::Saturating => (
+            "speed: saturating step",
+            "a step to ten times the profile velocity, held by the current limit".to_string(),
+        ),
+    };
+    Response { name, test, peak, peak_unit: "%", settling_ms: settling, failures, informative: winding }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SpeedTest {
+    Load,
+    Jam,
+    Saturating,
+}
+
+/// The responses of the drive's velocity PI (host_cascade, where the drive runs it).
+pub fn check_speed(config: &Config, rows: &[GainRow]) -> Responses {
+    Responses {
+        responses: vec![
+            speed_run(config, rows, SpeedTest::Load, false),
+            speed_run(config, rows, SpeedTest::Jam, false),
+            speed_run(config, rows, SpeedTest::Jam, true),
+            speed_run(config, rows, SpeedTest::Saturating, false),
+            speed_run(config, rows, SpeedTest::Saturating, true),
+        ],
+        rests_on: vec![
+            "ASSUMPTION: the velocity PI integrates conditionally (anti-windup) while the current is limited",
+            "ASSUMPTION: the speed it regulates is the count difference over 1 ms",
+        ],
     }
 }
 

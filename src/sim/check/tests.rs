@@ -148,5 +148,25 @@ fn a_raw_step_that_rings_is_refused() {
     });
     let c = check(&config, &od()).unwrap();
     let f = c.failures();
-    assert!(f.iter().any(|f| f.starts_with("position loop raw step: overshoot") && f.contains("> 60 %")), "{f:?}");
+    assert!(f.iter().any(|f| f.starts_with("response: raw step: overshoot") && f.contains("> 60 %")), "{f:?}");
+}
+
+/// host_cascade: the drive's velocity PI in time, unloaded: the skin's force at 1 mm
+/// stepping on dips the speed by about a quarter and is taken back within 0.1 s; a jam
+/// released at the current limit overspeeds (the limit's torque on the bare rotor for a
+/// period), and without anti-windup three times as far.
+#[test]
+fn the_shipped_speed_pi_in_time() {
+    let mut config = crate::config::builtin();
+    config.control.strategy = Strategy::HostCascade;
+    let c = check(&config, &od()).unwrap();
+    let r = c.responses.as_ref().expect("host_cascade has the speed loop's responses");
+    assert_eq!(r.responses.len(), 5);
+    let get = |name: &str| r.responses.iter().find(|x| x.name == name).unwrap_or_else(|| panic!("{name}"));
+    let load = get("speed: load step");
+    assert!((10.0..50.0).contains(&load.peak) && load.settling_ms.unwrap() < 100.0, "{load:?}");
+    let (with, without) = (get("speed: jam release"), get("speed: jam release, no anti-windup"));
+    assert!(without.peak > 2.0 * with.peak, "{with:?} {without:?}");
+    assert!(with.settling_ms.unwrap() < 200.0, "{with:?}");
+    assert!(c.pass(), "{:?}", c.failures());
 }

@@ -95,6 +95,11 @@ impl Axis {
         self.position.winding = on;
     }
 
+    /// The velocity regulator without anti-windup (`VelocityRegulator::winding`).
+    pub fn set_velocity_winding(&mut self, on: bool) {
+        self.velocity.winding = on;
+    }
+
     pub fn rad_per_count(&self) -> f64 {
         self.rad_per_count
     }

@@ -4,13 +4,16 @@
 
 use super::MOTION_PERIOD_S;
 use super::gains::VelocityGains;
-use crate::sim::control::pi_step;
+use crate::sim::control::{pi_step, pi_step_winding};
 
 #[derive(Debug, Clone, Default)]
 pub struct VelocityRegulator {
     pub gains: VelocityGains,
     integral_a: f64,
     pending_a: f64,
+    /// Integrate through the current limit (no anti-windup): the gain check's
+    /// counterfactual, as `PositionRegulator::winding`.
+    pub winding: bool,
 }
 
 impl VelocityRegulator {
@@ -29,7 +32,8 @@ impl VelocityRegulator {
         let g = self.gains;
         let e = demand_rad_s - measured_rad_s;
         let ff = g.velocity_ff_a_s_per_rad * demand_rad_s + g.acceleration_ff_a_s2_per_rad * acceleration_rad_s2;
-        let out = pi_step(&mut self.integral_a, g.kp_a_s_per_rad, g.ki_a_per_rad * MOTION_PERIOD_S, e, ff, limit_a);
+        let step = if self.winding { pi_step_winding } else { pi_step };
+        let out = step(&mut self.integral_a, g.kp_a_s_per_rad, g.ki_a_per_rad * MOTION_PERIOD_S, e, ff, limit_a);
         std::mem::replace(&mut self.pending_a, out)
     }
 }
