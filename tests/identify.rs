@@ -320,3 +320,40 @@ fn uncommissioned_drives_are_refused_and_the_exit_code_says_so() {
     }
     assert_eq!(doc.as_array().unwrap().len(), 4);
 }
+
+/// SIGTERM to the command while a drive moves (waited for on its log, not on a clock):
+/// exit 4, the drive named as quick-stopped and disabled.
+#[test]
+fn sigterm_stops_the_command_with_exit_4() {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_morphd"))
+        .args(["identify", "--bus", "mem", "--home", "--commission", "--nodes", "2"])
+        .current_dir(std::env::temp_dir())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut seen = String::new();
+    loop {
+        let mut line = String::new();
+        assert!(err.read_line(&mut line).unwrap() > 0, "the log ended before the probe: {seen}");
+        seen.push_str(&line);
+        if line.contains("probe: pitch") {
+            break;
+        }
+    }
+    let pid = i32::try_from(child.id()).unwrap();
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut err, &mut rest).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(4), "{seen}{rest}");
+    assert!(
+        text(&out.stdout).contains("interrupted by a stop signal: the drive was quick-stopped and disabled"),
+        "{}",
+        text(&out.stdout)
+    );
+}
