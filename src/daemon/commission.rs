@@ -38,10 +38,75 @@ pub struct Options {
     pub stop: Option<Arc<AtomicBool>>,
 }
 
+/// The drives' SDO chains kept abreast: a drive may be at most [`PACE_SLACK`] requests
+/// ahead of the slowest drive still commissioning. On a CAN bus the lower node id wins
+/// every arbitration, so without it node 1 finished first and the last drives ran their
+/// last round trips alone, each waiting on its drive's reaction with the bus idle
+/// (measured with `bench commission`: eight drives 30 ms over the bus bound, 1.09 x).
+#[derive(Debug, Default)]
+struct Pace {
+    /// Requests made per drive; `None` once a drive is done (or failed).
+    made: std::sync::Mutex<Vec<Option<u64>>>,
+    moved: tokio::sync::Notify,
+}
+
+/// How many requests a drive may run ahead of the slowest one.
+const PACE_SLACK: u64 = 1;
+
+impl Pace {
+    fn new(n: usize) -> Pace {
+        Pace { made: std::sync::Mutex::new(vec![Some(0); n]), moved: tokio::sync::Notify::new() }
+    }
+
+    /// Waits until drive `k` is not ahead, then counts its request.
+    async fn turn(&self, k: usize) {
+        loop {
+            let notified = self.moved.notified();
+            {
+                let mut made = self.made.lock().expect("pace");
+                let slowest = made.iter().flatten().min().copied().unwrap_or(0);
+                if let Some(mine) = made[k].as_mut()
+                    && *mine <= slowest + PACE_SLACK
+                {
+                    *mine += 1;
+                    drop(made);
+                    self.moved.notify_waiters();
+                    return;
+                }
+                if made[k].is_none() {
+                    return;
+                }
+            }
+            notified.await;
+        }
+    }
+
+    /// Drive `k` makes no more requests.
+    fn done(&self, k: usize) {
+        if let Ok(mut made) = self.made.lock() {
+            made[k] = None;
+        }
+        self.moved.notify_waiters();
+    }
+}
+
+/// Marks a drive done in `Pace` however its job ends (a panic included), so no other
+/// drive waits for it.
+struct PaceDone(Arc<Pace>, usize);
+
+impl Drop for PaceDone {
+    fn drop(&mut self) {
+        self.0.done(self.1);
+    }
+}
+
 struct DriveJob<'a> {
     h: &'a BusHandle,
     od: &'a ObjectDictionary,
     node: NodeId,
+    /// This drive's place in `pace`.
+    slot: usize,
+    pace: &'a Pace,
     report: DriveReport,
     /// The first drive's: where it tells the others how long its first SDO round trip
     /// took (see `commission`, the stagger).
@@ -73,6 +138,7 @@ impl DriveJob<'_> {
     }
 
     async fn read(&self, at: ObjectIndex) -> Result<Value, RequestError> {
+        self.pace.turn(self.slot).await;
         let r = match self.od.entry(at) {
             Some(e) => self.h.read_entry(self.node, e).await,
             None => self.h.read(self.node, at, DataType::Unsigned32).await,
@@ -99,6 +165,7 @@ impl DriveJob<'_> {
     }
 
     async fn write(&self, at: ObjectIndex, v: &Value) -> Result<(), RequestError> {
+        self.pace.turn(self.slot).await;
         let r = match self.od.entry(at) {
             Some(e) => self.h.write_entry(self.node, e, v).await,
             None => self.h.write(self.node, at, v, DataType::Unsigned32).await,
@@ -394,13 +461,15 @@ pub async fn commission(
     // k of n starts k/n of the first drive's first round trip later, and their frames fall
     // into each other's waits for the drive. It costs at most one round trip.
     let n = plans.len();
+    let pace = Arc::new(Pace::new(n));
     let (rt_tx, rt_rx) = tokio::sync::watch::channel(None::<std::time::Duration>);
     let mut rt_tx = Some(rt_tx);
     let jobs = plans.into_iter().enumerate().map(|(k, p)| {
-        let (h, od, config, opts) = (h.clone(), Arc::clone(od), config.clone(), opts.clone());
+        let (h, od, config, opts, pace) = (h.clone(), Arc::clone(od), config.clone(), opts.clone(), Arc::clone(&pace));
         let first_round_trip = rt_tx.take();
         let mut rt_rx = rt_rx.clone();
         tokio::spawn(async move {
+            let done = PaceDone(Arc::clone(&pace), k);
             if k > 0 {
                 // Drive 0 gone before it measured (the sender dropped): start at once.
                 let rt = rt_rx.wait_for(Option::is_some).await.map(|v| v.unwrap_or_default()).unwrap_or_default();
@@ -418,10 +487,12 @@ pub async fn commission(
                 stored: false,
                 dcf: None,
             };
-            let mut job = DriveJob { h: &h, od: &od, node: p.node, report, first_round_trip };
+            let mut job = DriveJob { h: &h, od: &od, node: p.node, slot: k, pace: &pace, report, first_round_trip };
             let t0 = tokio::time::Instant::now();
             tracing::info!(node = %p.node, drive = %p.name, "node {} ({}): commissioning", p.node, p.name);
-            match job.run(&p, &config, &opts).await {
+            let result = job.run(&p, &config, &opts).await;
+            drop(done);
+            match result {
                 Err(outcome @ Outcome::Interrupted(_)) => {
                     // Said once, by the report; the log says where it stood.
                     let (w, n, name) = (job.report.written, p.node, &p.name);
