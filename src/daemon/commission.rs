@@ -529,3 +529,34 @@ pub async fn commission(
     }
     Ok(Report { drives, gain_check: Some(check), unchecked_gains_written: unchecked })
 }
+
+#[cfg(test)]
+mod pace_tests {
+    use super::*;
+    use std::time::Duration;
+
+    /// A drive runs at most `PACE_SLACK` requests ahead of the slowest one still
+    /// commissioning; once that one is done (or its job is dropped), nothing holds it.
+    #[tokio::test(start_paused = true)]
+    async fn a_drive_waits_for_the_slowest_and_not_for_one_that_is_gone() {
+        let pace = Arc::new(Pace::new(2));
+        for _ in 0..=PACE_SLACK {
+            pace.turn(0).await;
+        }
+        let ahead = {
+            let p = Arc::clone(&pace);
+            tokio::spawn(async move { p.turn(0).await })
+        };
+        tokio::time::sleep(Duration::from_millis(10)).await;
+        assert!(!ahead.is_finished(), "drive 0 is {} requests ahead", PACE_SLACK + 1);
+        pace.turn(1).await;
+        tokio::time::timeout(Duration::from_millis(10), ahead).await.expect("released by drive 1's request").unwrap();
+        // Drive 1's job ends (here: its guard dropped): drive 0 runs on alone.
+        drop(PaceDone(Arc::clone(&pace), 1));
+        for _ in 0..10 {
+            tokio::time::timeout(Duration::from_millis(10), pace.turn(0))
+                .await
+                .expect("not held by a drive that is gone");
+        }
+    }
+}
