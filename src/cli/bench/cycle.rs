@@ -233,7 +233,12 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         tokio::time::sleep(Duration::from_millis(200)).await;
         // The driver's own record of when it put each SYNC on the bus (its tap, stamped
         // right after the send), beside what the watcher saw arrive.
-        let sent = driver.tap()?;
+        // Only the SYNCs: a tap of every frame to the watcher's thread made the daemon's
+        // thread wake it ~5,000 times a second (an eventfd write each), the bench's cost
+        // counted as the daemon's.
+        let sent = driver.tap_where(|t| {
+            t.direction == bus::TapDirection::Tx && t.canopen().is_some_and(|f| f.raw_id() == 0x080)
+        })?;
         let window = Duration::from_secs_f64(args.seconds);
         let cpu0 = cpu_time();
         let sim_cpu0 = sims.cpu_time().await;
