@@ -44,14 +44,15 @@ pub struct IdentifyArgs {
     /// without it they must already verify against it.
     #[arg(long)]
     pub commission: bool,
-    /// Half-width of the travel window around where each drive stands, skin mm (LVDT).
+    /// Half-width of the travel window around where each drive stands, skin mm (LVDT);
+    /// default 0.3, accepted 0.05 to 2.
     #[arg(long, value_name = "MM")]
     pub window_mm: Option<f64>,
     /// The current a drive may draw during the experiments, A (default: half the motor's
     /// continuous current).
     #[arg(long, value_name = "A")]
     pub max_current_a: Option<f64>,
-    /// Speed of the slow moves (pitch and stiffness), mm/s.
+    /// Speed of the slow moves (pitch and stiffness), mm/s; default 0.5, accepted 0.05 to 5.
     #[arg(long, value_name = "MM_S")]
     pub slow_mm_s: Option<f64>,
 }
