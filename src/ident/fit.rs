@@ -128,14 +128,23 @@ pub struct DynamicFit {
 /// two (a trapezoid over the gap), as a move restarted after a gap would not start at rest.
 /// A move with a longer gap ([`MOVE_GAP_S`]) or too few samples is left out.
 fn moves(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
+    let mut out = by_leg(samples, phase, f64::INFINITY);
+    out.retain(|m| m.len() >= 30 && m.windows(2).all(|w| w[1].t_s > w[0].t_s && w[1].t_s - w[0].t_s <= MOVE_GAP_S));
+    out
+}
+
+/// The samples of `phase` move by move, a move also split where the feedback stopped for
+/// longer than `split_gap_s` (or time went back).
+fn by_leg(samples: &[Sample], phase: Phase, split_gap_s: f64) -> Vec<Vec<Sample>> {
     let mut out: Vec<Vec<Sample>> = Vec::new();
     for s in samples.iter().filter(|s| s.phase == phase) {
         match out.last_mut() {
-            Some(m) if m.last().is_some_and(|l| l.leg == s.leg) => m.push(*s),
+            Some(m) if m.last().is_some_and(|l| l.leg == s.leg && s.t_s > l.t_s && s.t_s - l.t_s <= split_gap_s) => {
+                m.push(*s)
+            }
             _ => out.push(vec![*s]),
         }
     }
-    out.retain(|m| m.len() >= 30 && m.windows(2).all(|w| w[1].t_s > w[0].t_s && w[1].t_s - w[0].t_s <= MOVE_GAP_S));
     out
 }
 
@@ -144,16 +153,7 @@ fn moves(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
 /// times, so a lost sample or a late SYNC does not cut a move into pieces too short for
 /// its constant-speed stretch.
 fn slow_moves(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
-    let mut out: Vec<Vec<Sample>> = Vec::new();
-    for s in samples.iter().filter(|s| s.phase == phase) {
-        match out.last_mut() {
-            Some(m) if m.last().is_some_and(|l| l.leg == s.leg && s.t_s > l.t_s && s.t_s - l.t_s <= SLOW_GAP_S) => {
-                m.push(*s)
-            }
-            _ => out.push(vec![*s]),
-        }
-    }
-    out
+    by_leg(samples, phase, SLOW_GAP_S)
 }
 
 /// The longest gap inside a slow move's stretch.

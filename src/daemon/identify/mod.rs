@@ -139,8 +139,14 @@ pub async fn identify_drive(
         // Before anything is enabled: a drive that cannot move its window is left alone.
         check_travel(config, drive, position(h, node).await?, opts)?;
     }
-    let mut s = Session::open(h, config, od, drive, opts, stop).await?;
-    let result = run(&mut s, config, opts, !referenced).await;
+    let mut s = Session::open(h, config, od, drive, opts, Arc::clone(&stop)).await?;
+    // A stop signal ends the run wherever it is: between frames (the session's pump sees
+    // it), and as much in the enabling, the homing or an SDO transfer, which no frame
+    // interrupts (the run is dropped there, then the drive is stopped and given back).
+    let result = tokio::select! {
+        r = run(&mut s, config, opts, !referenced) => r,
+        () = stop_signal(&stop) => Err(IdentifyError::Interrupted { node }),
+    };
     let cleanup = s.close(result.is_err()).await;
     let identified = result?;
     cleanup?;
@@ -249,6 +255,13 @@ async fn fast_stage(s: &mut Session<'_>, legs: &[plan::Leg], scale: &Scale, need
         );
     }
     Ok(())
+}
+
+/// Resolves once `stop` is set (polled every 5 ms: the flag is all a signal handler sets).
+async fn stop_signal(stop: &AtomicBool) {
+    while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
 }
 
 async fn position(h: &BusHandle, node: NodeId) -> Result<i32, IdentifyError> {
