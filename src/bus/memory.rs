@@ -2,10 +2,12 @@
 //! one global order; the sender does not receive its own frame). Optionally it models
 //! a real bit rate, so a frame occupies the bus for its worst-case bit time.
 
+use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll, Waker};
 use std::time::Duration;
 
-use tokio::sync::{mpsc, watch};
+use tokio::sync::watch;
 use tokio::time::Instant;
 
 use super::error::BusError;
@@ -13,21 +15,55 @@ use crate::canopen::Frame;
 
 pub use crate::canopen::frame::frame_bits;
 
+/// One member's queue of frames from the others, and the waker of its receiver.
+#[derive(Debug, Default)]
+struct Inbox {
+    frames: VecDeque<Frame>,
+    waker: Option<Waker>,
+}
+
+impl Inbox {
+    fn poll_recv(&mut self, cx: &mut Context<'_>) -> Poll<Frame> {
+        match self.frames.pop_front() {
+            Some(f) => Poll::Ready(f),
+            None => {
+                if !self.waker.as_ref().is_some_and(|w| w.will_wake(cx.waker())) {
+                    self.waker = Some(cx.waker().clone());
+                }
+                Poll::Pending
+            }
+        }
+    }
+}
+
 #[derive(Debug)]
 struct Hub {
-    ports: Vec<(u64, mpsc::UnboundedSender<Frame>, watch::Receiver<bool>)>,
+    ports: Vec<(u64, Arc<Mutex<Inbox>>, watch::Receiver<bool>)>,
     next_port: u64,
-    bitrate: Option<u32>,
     free_at: Option<Instant>,
     frames: u64,
     /// Worst-case bits of every frame sent (`frame_bits`).
     bits: u64,
+    /// Passive listeners ([`MemoryBus::analyser`]): each frame is stamped and appended
+    /// as it is put on the bus, and nobody is woken.
+    analysers: Vec<Arc<Mutex<Capture>>>,
+}
+
+/// What an [`Analyser`] has recorded.
+#[derive(Debug, Default)]
+struct Capture {
+    frames: Vec<(Instant, Frame)>,
+    capacity: usize,
+    /// Frames not kept because the capture was full.
+    missed: u64,
 }
 
 /// A bus that lives in this process. Cheap to clone: clones are the same bus.
 #[derive(Debug, Clone)]
 pub struct MemoryBus {
     hub: Arc<Mutex<Hub>>,
+    /// The modelled bit rate (`None`: no timing); fixed when the bus is made.
+    bitrate: Option<u32>,
 }
 
 impl Default for MemoryBus {
@@ -40,33 +76,43 @@ impl MemoryBus {
     /// A bus with no timing: a frame arrives as soon as it is sent.
     pub fn new() -> Self {
         MemoryBus {
+            bitrate: None,
             hub: Arc::new(Mutex::new(Hub {
                 ports: Vec::new(),
                 next_port: 0,
-                bitrate: None,
                 free_at: None,
                 frames: 0,
                 bits: 0,
+                analysers: Vec::new(),
             })),
         }
     }
 
     /// A bus that models `bitrate` bit/s: frames queue for the wire like on a real bus.
     pub fn with_bitrate(bitrate: u32) -> Self {
-        let bus = Self::new();
-        bus.hub.lock().expect("hub").bitrate = Some(bitrate);
-        bus
+        MemoryBus { bitrate: Some(bitrate), ..Self::new() }
     }
 
     /// A new member of the bus.
     pub fn port(&self) -> MemoryPort {
-        let (tx, rx) = mpsc::unbounded_channel();
+        let inbox = Arc::new(Mutex::new(Inbox::default()));
         let (down_tx, down) = watch::channel(false);
         let mut hub = self.hub.lock().expect("hub");
         let id = hub.next_port;
         hub.next_port += 1;
-        hub.ports.push((id, tx, down.clone()));
-        MemoryPort { id, bus: self.clone(), rx, down, switch: Arc::new(down_tx), reported: false }
+        hub.ports.push((id, Arc::clone(&inbox), down.clone()));
+        MemoryPort { id, bus: self.clone(), inbox, down, switch: Arc::new(down_tx), reported: false }
+    }
+
+    /// A passive listener, as a bus analyser with hardware timestamps is: it records
+    /// each frame with the instant it was put on the bus (tokio's clock, taken under the
+    /// bus's lock, so the stamps follow the bus's one order) and wakes nobody, so a
+    /// measurement with it costs the members nothing but the stamp. It keeps up to
+    /// `capacity` frames (counted, not kept, beyond); it stops recording when dropped.
+    pub fn analyser(&self, capacity: usize) -> Analyser {
+        let capture = Arc::new(Mutex::new(Capture { frames: Vec::with_capacity(capacity), capacity, missed: 0 }));
+        self.hub.lock().expect("hub").analysers.push(Arc::clone(&capture));
+        Analyser { capture, bus: self.clone() }
     }
 
     /// Frames sent on this bus so far.
@@ -80,13 +126,67 @@ impl MemoryBus {
         self.hub.lock().expect("hub").bits
     }
 
+    /// Puts `frame` in every other member's inbox under the bus's lock (one global
+    /// order) and wakes their receivers once the lock is released: a receiver on another
+    /// thread that wakes at once and sends does not find the bus locked by the waker
+    /// (measured: two of three SYNCs in `bench cycle` cost the daemon a second wake-up,
+    /// the futex of the contended lock, when the wakes were made under it).
     fn deliver(&self, from: u64, frame: Frame) {
-        let mut hub = self.hub.lock().expect("hub");
-        hub.frames += 1;
-        hub.bits += u64::from(frame_bits(frame.len()));
-        // A member whose receiver is gone has left the bus; one whose link is down hears
-        // nothing (like a SocketCAN interface that is down).
-        hub.ports.retain(|(id, tx, down)| *id == from || *down.borrow() || tx.send(frame).is_ok());
+        let mut wake: Vec<Waker> = Vec::new();
+        {
+            let mut hub = self.hub.lock().expect("hub");
+            hub.frames += 1;
+            hub.bits += u64::from(frame_bits(frame.len()));
+            if !hub.analysers.is_empty() {
+                let now = Instant::now();
+                for a in &hub.analysers {
+                    let mut c = a.lock().expect("capture");
+                    if c.frames.len() < c.capacity {
+                        c.frames.push((now, frame));
+                    } else {
+                        c.missed += 1;
+                    }
+                }
+            }
+            // A member whose link is down hears nothing (like a SocketCAN interface that
+            // is down); one that left the bus took its inbox with it (`Drop`).
+            for (id, inbox, down) in &hub.ports {
+                if *id == from || *down.borrow() {
+                    continue;
+                }
+                let mut inbox = inbox.lock().expect("inbox");
+                inbox.frames.push_back(frame);
+                wake.extend(inbox.waker.take());
+            }
+        }
+        wake.into_iter().for_each(Waker::wake);
+    }
+}
+
+/// A passive listener of a [`MemoryBus`] ([`MemoryBus::analyser`]).
+#[derive(Debug)]
+pub struct Analyser {
+    capture: Arc<Mutex<Capture>>,
+    bus: MemoryBus,
+}
+
+impl Analyser {
+    /// Stops recording and gives what was recorded, in the bus's order, and how many
+    /// frames did not fit.
+    pub fn finish(self) -> (Vec<(Instant, Frame)>, u64) {
+        let mut hub = self.bus.hub.lock().expect("hub");
+        hub.analysers.retain(|a| !Arc::ptr_eq(a, &self.capture));
+        drop(hub);
+        let mut c = self.capture.lock().expect("capture");
+        (std::mem::take(&mut c.frames), c.missed)
+    }
+}
+
+impl Drop for Analyser {
+    fn drop(&mut self) {
+        if let Ok(mut hub) = self.bus.hub.lock() {
+            hub.analysers.retain(|a| !Arc::ptr_eq(a, &self.capture));
+        }
     }
 }
 
@@ -111,7 +211,7 @@ impl LinkSwitch {
 pub struct MemoryPort {
     id: u64,
     bus: MemoryBus,
-    rx: mpsc::UnboundedReceiver<Frame>,
+    inbox: Arc<Mutex<Inbox>>,
     down: watch::Receiver<bool>,
     switch: Arc<watch::Sender<bool>>,
     /// The link went down and the receiver has reported it.
@@ -137,17 +237,15 @@ impl MemoryPort {
         if !self.link_up() {
             return Err(link_down());
         }
-        let slot_end = {
+        let slot_end = self.bus.bitrate.map(|rate| {
             let mut hub = self.bus.hub.lock().expect("hub");
-            hub.bitrate.map(|rate| {
-                let now = Instant::now();
-                let start = hub.free_at.map_or(now, |f| f.max(now));
-                let end =
-                    start + Duration::from_nanos(u64::from(frame_bits(frame.len())) * 1_000_000_000 / u64::from(rate));
-                hub.free_at = Some(end);
-                end
-            })
-        };
+            let now = Instant::now();
+            let start = hub.free_at.map_or(now, |f| f.max(now));
+            let end =
+                start + Duration::from_nanos(u64::from(frame_bits(frame.len())) * 1_000_000_000 / u64::from(rate));
+            hub.free_at = Some(end);
+            end
+        });
         // tokio's timers have a 1 ms resolution: a sender waits only once it is more
         // than 1 ms ahead of the modelled wire, so throughput is the bit rate's and a
         // frame arrives at most 1 ms before its modelled end.
@@ -161,7 +259,8 @@ impl MemoryPort {
         Ok(())
     }
 
-    /// The next frame from another member; `Closed` only if the bus is gone. A link
+    /// The next frame from another member (`Closed` only if the link switch is gone,
+    /// which the port itself holds, so in practice never). A link
     /// taken down is reported once (ENETDOWN); after that this waits for frames, which
     /// come again once the link is up.
     pub async fn recv(&mut self) -> Result<Frame, BusError> {
@@ -174,8 +273,9 @@ impl MemoryPort {
             if !down {
                 self.reported = false;
             }
+            let inbox = &self.inbox;
             tokio::select! {
-                f = self.rx.recv() => return f.ok_or(BusError::Closed),
+                f = std::future::poll_fn(|cx| inbox.lock().expect("inbox").poll_recv(cx)) => return Ok(f),
                 changed = self.down.changed() => if changed.is_err() {
                     return Err(BusError::Closed);
                 },
@@ -184,7 +284,7 @@ impl MemoryPort {
     }
 
     pub fn try_recv(&mut self) -> Option<Frame> {
-        self.rx.try_recv().ok()
+        self.inbox.lock().expect("inbox").frames.pop_front()
     }
 }
 
@@ -224,6 +324,31 @@ mod tests {
         assert!(b.try_recv().is_none(), "the sender does not hear itself");
         assert_eq!(bus.frames_sent(), 101);
         assert_eq!(bus.bits_sent(), 100 * u64::from(frame_bits(1)) + u64::from(frame_bits(0)));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn an_analyser_stamps_every_frame_in_the_bus_order_and_wakes_nobody() {
+        let bus = MemoryBus::new();
+        let a = bus.port();
+        let mut b = bus.port();
+        let analyser = bus.analyser(3);
+        let t0 = Instant::now();
+        a.send(Frame::internal(0x080, &[])).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(2)).await;
+        b.send(Frame::internal(0x181, &[1])).await.unwrap();
+        a.send(Frame::internal(0x182, &[2])).await.unwrap();
+        a.send(Frame::internal(0x183, &[3])).await.unwrap();
+        let (frames, missed) = analyser.finish();
+        let seen: Vec<(Duration, u16)> = frames.iter().map(|(t, f)| (*t - t0, f.raw_id())).collect();
+        assert_eq!(
+            seen,
+            vec![(Duration::ZERO, 0x080), (Duration::from_millis(2), 0x181), (Duration::from_millis(2), 0x182)]
+        );
+        assert_eq!(missed, 1, "the fourth frame did not fit and is counted");
+        // Once finished it records nothing, and the members still hear each other.
+        a.send(Frame::internal(0x184, &[4])).await.unwrap();
+        assert_eq!(b.recv().await.unwrap().raw_id(), 0x080);
+        assert_eq!(bus.hub.lock().unwrap().analysers.len(), 0);
     }
 
     #[tokio::test(start_paused = true)]

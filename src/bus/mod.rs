@@ -17,5 +17,5 @@ pub use driver::{TapDirection, TapFrame, Tapped, spawn, spawn_precise};
 pub use error::BusError;
 pub use handle::{BusHandle, RequestError};
 pub use link::{Link, LinkEvent};
-pub use memory::{LinkSwitch, MemoryBus, MemoryPort};
+pub use memory::{Analyser, LinkSwitch, MemoryBus, MemoryPort};
 pub use port::BusPort;

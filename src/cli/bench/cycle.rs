@@ -1,16 +1,17 @@
 //! `morphd bench cycle`: the supervisor and its simulated drives on the in-process bus at
-//! a SYNC rate, watched by one more member of the bus that timestamps every frame: the
-//! SYNC periods, each cycle's feedback TPDOs (lost when a drive's does not come before
+//! a SYNC rate, watched by a passive analyser that stamps every frame as it is put on the
+//! bus ([`MemoryBus::analyser`]): the SYNC periods, each cycle's feedback TPDOs (lost when a drive's does not come before
 //! the next SYNC), the host loop's velocity RPDOs (late when not before the next SYNC),
 //! the cycle latency (last feedback TPDO of a cycle to the last RPDO answering it), the
 //! process's CPU time and resident memory. Real time, the multi-thread runtime of `run`.
 //!
 //! The process holds the simulated drives too, on a thread of their own (their physics at
 //! 100 kHz is most of the CPU): `cpu_percent` is the whole process's, one core being 100,
-//! `sim_cpu_percent` the drives' thread's, `daemon_cpu_percent` the rest (the watcher
-//! included, so an upper bound of the daemon's). The SYNC periods are
-//! given twice: as the watcher saw them arrive (`sync_period_*`, its own scheduling
-//! included) and as the driver sent them (`sent_sync_*`, from its tap).
+//! `sim_cpu_percent` the drives' thread's, `daemon_cpu_percent` the rest. The analyser
+//! costs a timestamp and a push per frame, inside the sender's send; until 2026-12-24 a
+//! watcher thread took the frames and the driver's tap of the SYNCs instead, and waking
+//! it twice per SYNC was a fifth of the daemon thread's CPU (perf), the bench's cost
+//! counted as the daemon's.
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -47,9 +48,6 @@ pub struct CycleArgs {
     drives: Option<usize>,
 }
 
-/// Every frame the watcher saw, with its time.
-type Timeline = Vec<(Instant, Frame)>;
-
 /// What a timeline says (times in microseconds).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CycleFigures {
@@ -61,6 +59,9 @@ pub struct CycleFigures {
     pub sync_period_min_us: f64,
     /// The largest deviation from the nominal period among the 99 % closest.
     pub sync_deviation_p99_us: f64,
+    /// SYNCs less than half a period after the one before (a burst: the producer is to
+    /// send none).
+    pub sync_under_half_period: usize,
     pub cycle_latency_p99_us: Option<f64>,
     pub tpdo_lost: u64,
     pub rpdo_late: u64,
@@ -82,6 +83,7 @@ pub fn figures(timeline: &[(Instant, Frame)], nodes: &[u8], period: Duration, rp
     let mut periods: Vec<f64> = syncs.windows(2).map(|w| (w[1] - w[0]).as_secs_f64() * 1e6).collect();
     let nominal = period.as_secs_f64() * 1e6;
     let mut deviations: Vec<f64> = periods.iter().map(|p| (p - nominal).abs()).collect();
+    let sync_under_half_period = periods.iter().filter(|p| **p < nominal / 2.0).count();
     periods.sort_by(f64::total_cmp);
     deviations.sort_by(f64::total_cmp);
     // One sweep: for the cycle under way, each drive's first TPDO and last RPDO.
@@ -123,6 +125,7 @@ pub fn figures(timeline: &[(Instant, Frame)], nodes: &[u8], period: Duration, rp
         sync_period_max_us: periods.last().copied().unwrap_or(f64::NAN),
         sync_period_min_us: periods.first().copied().unwrap_or(f64::NAN),
         sync_deviation_p99_us: percentile(&deviations, 99.0),
+        sync_under_half_period,
         cycle_latency_p99_us: (rpdo_every_cycle && !latencies.is_empty()).then(|| percentile(&latencies, 99.0)),
         tpdo_lost: lost,
         rpdo_late: late,
@@ -132,57 +135,6 @@ pub fn figures(timeline: &[(Instant, Frame)], nodes: &[u8], period: Duration, rp
 /// The process's CPU time so far (user + system).
 fn cpu_time() -> Duration {
     crate::cpu_time::cpu_time(crate::cpu_time::UsageWho::RUSAGE_SELF).unwrap_or_default()
-}
-
-/// What the watcher saw, and the CPU time its thread used.
-struct Watched {
-    timeline: Timeline,
-    sync_sent: Vec<std::time::SystemTime>,
-    cpu: Duration,
-}
-
-/// The watcher: one more member of the bus, on a thread of its own (so its cost, a
-/// timestamp and a push per frame, is not counted as the daemon's), for `window`.
-fn watch_on_own_thread(
-    port: crate::bus::MemoryPort,
-    mut sent: tokio::sync::mpsc::UnboundedReceiver<bus::Tapped>,
-    window: Duration,
-    capacity: usize,
-) -> anyhow::Result<tokio::sync::oneshot::Receiver<Watched>> {
-    let (tx, rx) = tokio::sync::oneshot::channel();
-    let rt = crate::cli::bus_arg::runtime()?;
-    std::thread::Builder::new().name("bench-watcher".into()).spawn(move || {
-        crate::cli::realtime::leave();
-        rt.block_on(async move {
-            let mut watcher = port;
-            let t0 = Instant::now();
-            let mut timeline: Timeline = Vec::with_capacity(capacity);
-            let mut sync_sent = Vec::new();
-            let is_sync = |t: &bus::Tapped| {
-                t.direction == bus::TapDirection::Tx && t.canopen().is_some_and(|f| f.raw_id() == 0x080)
-            };
-            loop {
-                tokio::select! {
-                    r = tokio::time::timeout_at(t0 + window, watcher.recv()) => match r {
-                        Ok(Ok(f)) => timeline.push((Instant::now(), f)),
-                        _ => break,
-                    },
-                    // Drained as it comes, so the tap holds no backlog (and no memory).
-                    Some(t) = sent.recv() => if is_sync(&t) {
-                        sync_sent.push(t.wall);
-                    },
-                }
-            }
-            while let Ok(t) = sent.try_recv() {
-                if is_sync(&t) {
-                    sync_sent.push(t.wall);
-                }
-            }
-            let cpu = crate::cpu_time::cpu_time(crate::cpu_time::UsageWho::RUSAGE_THREAD).unwrap_or_default();
-            let _ = tx.send(Watched { timeline, sync_sent, cpu });
-        });
-    })?;
-    Ok(rx)
 }
 
 /// The resident set (VmRSS) in MB, from /proc/self/status.
@@ -223,7 +175,6 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         crate::cli::realtime::apply(config.supervision.realtime)?;
         let (h, _d) = bus::spawn_precise(BusPort::Memory(membus.port()), sdo_config(&config));
         let opts = StartOptions { commission: true, record: None, stop: None, wait_for_reset: false, accept_unverified: false };
-        let driver = h.clone();
         let sup = supervisor::start(h, Arc::clone(&config), od, opts).await.context("starting supervision")?;
         if host {
             // The host's loop sends a velocity RPDO per drive at every feedback once a
@@ -231,35 +182,17 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
             sup.request(Request::Setpoint(vec![0.0; nodes.len()])).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
-        // The driver's own record of when it put each SYNC on the bus (its tap, stamped
-        // right after the send), beside what the watcher saw arrive.
-        // Only the SYNCs: a tap of every frame to the watcher's thread made the daemon's
-        // thread wake it ~5,000 times a second (an eventfd write each), the bench's cost
-        // counted as the daemon's.
-        let sent = driver.tap_where(|t| {
-            t.direction == bus::TapDirection::Tx && t.canopen().is_some_and(|f| f.raw_id() == 0x080)
-        })?;
         let window = Duration::from_secs_f64(args.seconds);
         let cpu0 = cpu_time();
         let sim_cpu0 = sims.cpu_time().await;
         let t0 = Instant::now();
         let capacity = (args.seconds * 1e6 / args.sync_us as f64) as usize * 12;
-        let watched = watch_on_own_thread(membus.port(), sent, window, capacity)?;
-        let Watched { timeline, sync_sent, cpu: watcher_cpu } =
-            watched.await.context("the watcher's thread ended without its figures")?;
+        // A passive analyser: every frame stamped as it is put on the bus, nobody woken.
+        let analyser = membus.analyser(capacity);
+        tokio::time::sleep(window).await;
+        let (timeline, missed) = analyser.finish();
         let wall = t0.elapsed();
-        let mut periods: Vec<f64> = sync_sent
-            .windows(2)
-            .filter_map(|w| w[1].duration_since(w[0]).ok())
-            .map(|d| d.as_secs_f64() * 1e6)
-            .collect();
-        let nominal = config.network.sync_period.as_secs_f64() * 1e6;
-        // SYNCs sent less than half a period after the one before (a burst): the
-        // producer is to send none.
-        let sent_close = periods.iter().filter(|p| **p < nominal / 2.0).count();
-        let mut deviations: Vec<f64> = periods.iter().map(|p| (p - nominal).abs()).collect();
-        periods.sort_by(f64::total_cmp);
-        deviations.sort_by(f64::total_cmp);
+        anyhow::ensure!(missed == 0, "the analyser's capture of {capacity} frames overflowed ({missed} not kept)");
         let cpu = cpu_time().saturating_sub(cpu0);
         let sim_cpu = match (sims.cpu_time().await, sim_cpu0) {
             (Some(b), Some(a)) => b.saturating_sub(a),
@@ -271,9 +204,9 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         let ids: Vec<u8> = nodes.iter().map(|n| n.get()).collect();
         let f = figures(&timeline, &ids, config.network.sync_period, host);
         let percent = |d: Duration| d.as_secs_f64() / wall.as_secs_f64() * 100.0;
-        let (cpu_percent, sim_cpu_percent, watcher_cpu_percent) = (percent(cpu), percent(sim_cpu), percent(watcher_cpu));
-        // The daemon's share: the process less the drives' and the watcher's threads.
-        let daemon_cpu_percent = (cpu_percent - sim_cpu_percent - watcher_cpu_percent).max(0.0);
+        let (cpu_percent, sim_cpu_percent) = (percent(cpu), percent(sim_cpu));
+        // The daemon's share: the process less the drives' thread.
+        let daemon_cpu_percent = (cpu_percent - sim_cpu_percent).max(0.0);
         println!(
             "{} drive(s), SYNC every {} us, {}, {:.1} s watched: {} cycles; SYNC period min {:.0} us, p50 {:.0} us, p99 {:.0} us, max {:.0} us; TPDOs lost {}, RPDOs late {}; CPU of one core: daemon {:.1} %, simulated drives {:.1} %; RSS {:.1} MB; mode {}",
             nodes.len(),
@@ -299,19 +232,14 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
                 "sync_period_p99_us": f.sync_period_p99_us,
                 "sync_period_max_us": f.sync_period_max_us,
                 "sync_period_min_us": f.sync_period_min_us,
-                "sent_sync_period_min_us": periods.first().copied(),
-                "sent_sync_under_half_period": sent_close,
+                "sync_under_half_period": f.sync_under_half_period,
                 "sync_deviation_p99_us": f.sync_deviation_p99_us,
-                "sent_sync_period_p50_us": percentile(&periods, 50.0),
-                "sent_sync_period_p99_us": percentile(&periods, 99.0),
-                "sent_sync_deviation_p99_us": percentile(&deviations, 99.0),
                 "cycle_latency_p99_us": f.cycle_latency_p99_us,
                 "tpdo_lost": f.tpdo_lost,
                 "rpdo_late": f.rpdo_late,
                 "cpu_percent": cpu_percent,
                 "daemon_cpu_percent": daemon_cpu_percent,
                 "sim_cpu_percent": sim_cpu_percent,
-                "watcher_cpu_percent": watcher_cpu_percent,
                 "rss_mb": rss,
                 "cycles": f.cycles,
                 "strategy": if host { "host_cascade" } else { "drive_position" },
@@ -357,6 +285,7 @@ mod tests {
         assert_eq!((f.tpdo_lost, f.rpdo_late), (1, 1));
         assert_eq!(f.sync_period_max_us, 1100.0);
         assert_eq!(f.sync_deviation_p99_us, 100.0);
+        assert_eq!(f.sync_under_half_period, 0);
         // Cycle 2: last TPDO at 1100, last RPDO 1160: 60 us; p99 of [60, 80] is 80.
         assert_eq!(f.cycle_latency_p99_us, Some(80.0));
         let f = figures(&timeline, &[1, 2], Duration::from_micros(1000), false);
