@@ -574,8 +574,19 @@ impl Shell {
         let mut requests_open = true;
         let mut publish = tokio::time::interval(history::PERIOD);
         publish.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        // One timer, moved only when the core's deadline moves: a new `sleep_until` per
+        // turn registers afresh with tokio's timer, and one earlier than the runtime's
+        // planned wake-up makes it wake its own thread (an eventfd write and one more
+        // `epoll_wait` per SYNC at 1 kHz, measured with perf in `bench cycle`).
+        let timer = tokio::time::sleep_until(Instant::from_std(self.core.poll_timeout()));
+        tokio::pin!(timer);
+        let mut armed = Some(timer.deadline());
         loop {
             let tick = Instant::from_std(self.core.poll_timeout());
+            if armed != Some(tick) {
+                timer.as_mut().reset(tick);
+                armed = Some(tick);
+            }
             tokio::select! {
                 // Events first: the feedback that has come must be seen before a timeout
                 // judges it missing (a stalled process wakes with both ready).
@@ -626,7 +637,9 @@ impl Shell {
                     // No page listening is no error.
                     let _ = self.published.send(Arc::new(s));
                 }
-                _ = tokio::time::sleep_until(tick) => {
+                () = timer.as_mut() => {
+                    // Fired: the next turn arms it again, even for the same deadline.
+                    armed = None;
                     while let Ok(ev) = events.try_recv() {
                         self.core.handle_event(ev, now());
                     }
