@@ -28,10 +28,17 @@ impl AsRawFd for Tfd {
 pub enum Timer {
     /// tokio's timer (1 ms resolution; follows a paused test clock).
     Tokio,
-    /// A timerfd (real time only), armed at every wait. (Re-arming only when the deadline
-    /// changed was tried: in the vcan lane it cut SDO round trips from 2,000/s to 320/s,
-    /// for a reason not found; the simple way stays.)
-    Precise(AsyncFd<Tfd>),
+    /// A timerfd (real time only), re-armed only when the deadline moves: the driver
+    /// waits once per frame, and at 4 drives x 1 kHz re-arming at every wait was four
+    /// `timerfd_settime` a period for one deadline. (A first try at this, before
+    /// 2026-12-24, cut the vcan lane's SDO round trips from 2,000/s to 320/s, for a reason
+    /// not found then; this one forgets the armed deadline whenever a wait ends without
+    /// having read the expiry, so the descriptor is never trusted to still be armed.)
+    Precise {
+        fd: AsyncFd<Tfd>,
+        /// The deadline the descriptor is armed for and has not yet reported.
+        armed: Option<Instant>,
+    },
 }
 
 fn monotonic_now() -> Duration {
@@ -53,7 +60,7 @@ impl Timer {
         // SAFETY: the TimerFd owns its descriptor, which stays open and the same until the
         // AsyncFd (its owner) is dropped.
         match unsafe { AsyncFd::register(Tfd(fd)) } {
-            Ok(a) => Timer::Precise(a),
+            Ok(fd) => Timer::Precise { fd, armed: None },
             Err(e) => {
                 let e = e.into_parts().1;
                 tracing::warn!("timerfd not usable ({e}): the bus driver uses tokio's 1 ms timer");
@@ -67,24 +74,34 @@ impl Timer {
         let Some(deadline) = deadline else { return std::future::pending().await };
         match self {
             Timer::Tokio => tokio::time::sleep_until(deadline).await,
-            Timer::Precise(fd) => {
-                let wait = deadline.saturating_duration_since(Instant::now());
-                if wait.is_zero() {
+            Timer::Precise { fd, armed } => {
+                if deadline <= Instant::now() {
                     return;
                 }
-                let at = TimeSpec::from_duration(monotonic_now() + wait);
-                if fd.get_ref().0.set(Expiration::OneShot(at), TimerSetTimeFlags::TFD_TIMER_ABSTIME).is_err() {
-                    return tokio::time::sleep_until(deadline).await;
+                if *armed != Some(deadline) {
+                    let wait = deadline.saturating_duration_since(Instant::now());
+                    let at = TimeSpec::from_duration(monotonic_now() + wait);
+                    if fd.get_ref().0.set(Expiration::OneShot(at), TimerSetTimeFlags::TFD_TIMER_ABSTIME).is_err() {
+                        *armed = None;
+                        return tokio::time::sleep_until(deadline).await;
+                    }
+                    *armed = Some(deadline);
                 }
+                // Until the expiry is read the descriptor may hold it: a wait cancelled
+                // here (another branch of the driver's select won) keeps `armed`, and the
+                // next wait for the same deadline finds the expiry still to be read.
                 loop {
                     let Ok(mut guard) = fd.readable().await else {
+                        *armed = None;
                         return tokio::time::sleep_until(deadline).await;
                     };
                     // The expiration count read (non-blocking: EAGAIN until it fired).
-                    if guard.get_inner().0.wait().is_ok() {
+                    let fired = guard.get_inner().0.wait().is_ok();
+                    guard.clear_ready();
+                    if fired {
+                        *armed = None;
                         return;
                     }
-                    guard.clear_ready();
                 }
             }
         }
@@ -110,7 +127,7 @@ mod tests {
             late[25]
         }
         let mut t = Timer::precise();
-        assert!(matches!(t, Timer::Precise(_)));
+        assert!(matches!(t, Timer::Precise { .. }));
         // tokio's own timer rounds a 700 us wait up to its next 1 ms tick (about 0.5 ms
         // late in the median, on top of the wake-up); the timerfd is late by the wake-up
         // only. Compared in the same conditions, so a loaded machine slows both.
