@@ -157,6 +157,18 @@ fn bench_cycle_prints_its_figures_as_json() {
     }
     assert!(v["cycles"].as_u64().unwrap() > 100, "{v}");
     assert_eq!(v["strategy"], "host_cascade");
+    assert!(v["sync_under_half_period"].as_u64().is_some(), "{v}");
+}
+
+/// `bench cycle --drives N` with N other than the configured four: the configuration's
+/// flight-case table (four columns) does not stop it (it refused to start before).
+#[test]
+fn bench_cycle_runs_with_another_drive_count() {
+    let o = morphd(&["bench", "cycle", "--bus", "mem", "--sync-us", "5000", "--seconds", "1", "--drives", "6"]);
+    assert!(o.status.success(), "{}", err(&o));
+    let v = last_json(&o);
+    assert_eq!(v["drives"], 6, "{v}");
+    assert!(v["cycles"].as_u64().unwrap() > 100, "{v}");
 }
 
 #[test]

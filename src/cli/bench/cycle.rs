@@ -137,6 +137,26 @@ fn cpu_time() -> Duration {
     crate::cpu_time::cpu_time(crate::cpu_time::UsageWho::RUSAGE_SELF).unwrap_or_default()
 }
 
+/// A flight-case table of one all-zero case for `n` drives, in the temporary directory;
+/// removed on drop.
+struct BenchTable(std::path::PathBuf);
+
+impl BenchTable {
+    fn write(n: usize) -> anyhow::Result<BenchTable> {
+        let path = std::env::temp_dir().join(format!("morphd-bench-cycle-{}.csv", std::process::id()));
+        let dy: Vec<String> = (1..=n).map(|k| format!("dy{k}_mm")).collect();
+        let text = format!("case,mach,alpha_deg,delta_deg,{}\n1,0,0,0,{}\n", dy.join(","), vec!["0"; n].join(","));
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        Ok(BenchTable(path))
+    }
+}
+
+impl Drop for BenchTable {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// The resident set (VmRSS) in MB, from /proc/self/status.
 fn rss_mb() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
@@ -158,7 +178,16 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
     // --strategy (of the configuration's options): host_cascade sends a velocity RPDO
     // per drive every cycle; drive_position none.
     let mut config = args.config.load()?;
+    // The configuration's flight-case table has a column per configured drive; with
+    // another count the supervisor gets a table of one all-zero case (the bench pushes
+    // no flight case), removed when the bench ends.
+    let mut _table = None;
     if let Some(n) = args.drives {
+        if n != config.drives.len() {
+            let t = BenchTable::write(n)?;
+            config.supervision.flight_cases = crate::config::FlightCaseSource::File(t.0.clone());
+            _table = Some(t);
+        }
         config = with_drives(&config, n)?;
     }
     config.network.sync_period = Duration::from_micros(args.sync_us);
@@ -186,7 +215,9 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         let cpu0 = cpu_time();
         let sim_cpu0 = sims.cpu_time().await;
         let t0 = Instant::now();
-        let capacity = (args.seconds * 1e6 / args.sync_us as f64) as usize * 12;
+        // Per cycle a SYNC, a TPDO per drive, an RPDO per drive (host loop), with room
+        // for the heartbeats, EMCYs and SDO of a run.
+        let capacity = (args.seconds * 1e6 / args.sync_us as f64) as usize * (3 * nodes.len() + 4);
         // A passive analyser: every frame stamped as it is put on the bus, nobody woken.
         let analyser = membus.analyser(capacity);
         tokio::time::sleep(window).await;
