@@ -164,11 +164,36 @@ fn bench_cycle_prints_its_figures_as_json() {
 /// flight-case table (four columns) does not stop it (it refused to start before).
 #[test]
 fn bench_cycle_runs_with_another_drive_count() {
-    let o = morphd(&["bench", "cycle", "--bus", "mem", "--sync-us", "5000", "--seconds", "1", "--drives", "6"]);
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("cycle.log");
+    let o = morphd(&[
+        "bench",
+        "cycle",
+        "--bus",
+        "mem",
+        "--sync-us",
+        "5000",
+        "--seconds",
+        "1",
+        "--drives",
+        "6",
+        "--candump",
+        log.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", err(&o));
     let v = last_json(&o);
     assert_eq!(v["drives"], 6, "{v}");
     assert!(v["cycles"].as_u64().unwrap() > 100, "{v}");
+    // --candump: what the figures were taken from, in candump syntax: one SYNC more
+    // than the cycles counted (the last one is open), a feedback TPDO of each drive.
+    let text = std::fs::read_to_string(&log).unwrap();
+    let records = morphd::bus::candump::read_all(text.as_bytes(), "cycle.log").unwrap();
+    let syncs = records.iter().filter(|r| r.frame.raw_id() == 0x080).count() as u64;
+    assert_eq!(syncs, v["cycles"].as_u64().unwrap() + 1, "{v}");
+    for node in 1..=6u16 {
+        assert!(records.iter().any(|r| r.frame.raw_id() == 0x180 + node), "no TPDO of node {node}");
+    }
+    assert!(records.windows(2).all(|w| w[0].time <= w[1].time), "stamps in the bus's order");
 }
 
 #[test]

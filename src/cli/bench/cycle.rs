@@ -46,6 +46,11 @@ pub struct CycleArgs {
     /// How many drives (default: the configured ones).
     #[arg(long)]
     drives: Option<usize>,
+    /// Also write every frame the analyser saw to FILE as a candump log (`candump -l`
+    /// syntax, interface `mem`, the analyser's stamps), e.g. to look at a lost TPDO's
+    /// cycle with can-utils.
+    #[arg(long, value_name = "FILE")]
+    candump: Option<std::path::PathBuf>,
 }
 
 /// What a timeline says (times in microseconds).
@@ -137,6 +142,26 @@ fn cpu_time() -> Duration {
     crate::cpu_time::cpu_time(crate::cpu_time::UsageWho::RUSAGE_SELF).unwrap_or_default()
 }
 
+/// The analyser's frames as a candump log: stamps relative to `t0`, which was `wall_t0`
+/// after the Unix epoch.
+fn write_candump(
+    path: &std::path::Path,
+    timeline: &[(Instant, Frame)],
+    t0: Instant,
+    wall_t0: Duration,
+) -> anyhow::Result<()> {
+    use crate::bus::candump::{CandumpWriter, LogRecord};
+    let file =
+        std::fs::File::create(path).with_context(|| format!("--candump {}: cannot create it", path.display()))?;
+    let mut w = CandumpWriter::new(file);
+    for (t, frame) in timeline {
+        let time = wall_t0 + t.saturating_duration_since(t0);
+        w.write(&LogRecord { time, iface: MEMORY_BUS.to_string(), frame: *frame })
+            .with_context(|| format!("--candump {}: writing", path.display()))?;
+    }
+    w.flush().with_context(|| format!("--candump {}: writing", path.display()))
+}
+
 /// A flight-case table of one all-zero case for `n` drives, in the temporary directory;
 /// removed on drop.
 struct BenchTable(std::path::PathBuf);
@@ -215,6 +240,7 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         let cpu0 = cpu_time();
         let sim_cpu0 = sims.cpu_time().await;
         let t0 = Instant::now();
+        let wall_t0 = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
         // Per cycle a SYNC, a TPDO per drive, an RPDO per drive (host loop), with room
         // for the heartbeats, EMCYs and SDO of a run.
         let capacity = (args.seconds * 1e6 / args.sync_us as f64) as usize * (3 * nodes.len() + 4);
@@ -224,6 +250,9 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         let (timeline, missed) = analyser.finish();
         let wall = t0.elapsed();
         anyhow::ensure!(missed == 0, "the analyser's capture of {capacity} frames overflowed ({missed} not kept)");
+        if let Some(path) = &args.candump {
+            write_candump(path, &timeline, t0, wall_t0)?;
+        }
         let cpu = cpu_time().saturating_sub(cpu0);
         let sim_cpu = match (sims.cpu_time().await, sim_cpu0) {
             (Some(b), Some(a)) => b.saturating_sub(a),
