@@ -562,6 +562,18 @@ impl Shell {
         Some(Counts { kernel_drops: drops, ..c })
     }
 
+    /// The core's timers: every event already come is seen first (a stalled process
+    /// wakes with both ready, and the feedback that came must not be judged missing).
+    fn timeout(&mut self, events: &mut mpsc::UnboundedReceiver<MasterEvent>) {
+        while let Ok(ev) = events.try_recv() {
+            self.core.handle_event(ev, now());
+        }
+        self.core.handle_timeout(now());
+        if let Some(r) = self.recorder.as_mut() {
+            r.flush_batched();
+        }
+    }
+
     async fn run(
         mut self,
         mut events: mpsc::UnboundedReceiver<MasterEvent>,
@@ -594,6 +606,13 @@ impl Shell {
                 ev = events.recv() => match ev {
                     Some(ev) => {
                         self.core.handle_event(ev, now());
+                        // The core's timers fell due while the thread was awake anyway:
+                        // they run now (as when the timer fires: every event already come
+                        // first) rather than when tokio's 1 ms timer fires, whose re-arming
+                        // then made tokio wake its own thread (`reregister`).
+                        if now() >= self.core.poll_timeout() {
+                            self.timeout(&mut events);
+                        }
                         self.drain().await;
                     }
                     None => return,
@@ -640,13 +659,7 @@ impl Shell {
                 () = timer.as_mut() => {
                     // Fired: the next turn arms it again, even for the same deadline.
                     armed = None;
-                    while let Ok(ev) = events.try_recv() {
-                        self.core.handle_event(ev, now());
-                    }
-                    self.core.handle_timeout(now());
-                    if let Some(r) = self.recorder.as_mut() {
-                        r.flush_batched();
-                    }
+                    self.timeout(&mut events);
                     self.drain().await;
                 }
             }
