@@ -136,4 +136,40 @@ mod tests {
         assert!(precise < tokio, "timerfd median {precise:?}, tokio's {tokio:?}");
         t.sleep_until(Some(Instant::now() - Duration::from_millis(1))).await;
     }
+
+    /// The timerfd is armed once per deadline: a wait cancelled (the driver's select took
+    /// another branch) and taken up again for the same deadline still ends at it, and a
+    /// deadline moved earlier or later is the one kept. No figure depends on the
+    /// machine's speed: only "never early" and "ends" (within a generous 5 s).
+    #[tokio::test]
+    async fn a_wait_taken_up_again_ends_at_its_deadline_and_a_moved_one_is_kept() {
+        let armed = |t: &Timer| match t {
+            Timer::Precise { armed, .. } => *armed,
+            Timer::Tokio => panic!("no timerfd"),
+        };
+        let ends = Duration::from_secs(5);
+        let mut t = Timer::precise();
+        let d = Instant::now() + Duration::from_millis(20);
+        let cancelled = tokio::time::timeout(Duration::from_millis(1), t.sleep_until(Some(d))).await;
+        if cancelled.is_err() {
+            assert_eq!(armed(&t), Some(d), "cancelled: still armed for its deadline");
+        }
+        tokio::time::timeout(ends, t.sleep_until(Some(d))).await.expect("the wait taken up again ends");
+        assert!(Instant::now() >= d, "never early");
+        assert_eq!(armed(&t), None, "the expiry read: nothing armed");
+
+        // Armed far away, then wanted sooner: re-armed for the sooner one.
+        let far = Instant::now() + Duration::from_secs(3600);
+        let _ = tokio::time::timeout(Duration::from_millis(1), t.sleep_until(Some(far))).await;
+        let soon = Instant::now() + Duration::from_millis(3);
+        tokio::time::timeout(ends, t.sleep_until(Some(soon))).await.expect("the sooner deadline ends the wait");
+        assert!(Instant::now() >= soon);
+
+        // Armed soon, then moved later: the earlier expiry does not end the later wait.
+        let soon = Instant::now() + Duration::from_millis(2);
+        let _ = tokio::time::timeout(Duration::from_millis(1), t.sleep_until(Some(soon))).await;
+        let later = Instant::now() + Duration::from_millis(30);
+        tokio::time::timeout(ends, t.sleep_until(Some(later))).await.expect("the later deadline ends the wait");
+        assert!(Instant::now() >= later, "not ended by the expiry of the deadline it replaced");
+    }
 }
