@@ -32,8 +32,9 @@ pub enum Timer {
     /// waits once per frame, and at 4 drives x 1 kHz re-arming at every wait was four
     /// `timerfd_settime` a period for one deadline. (A first try at this, before
     /// 2026-12-24, cut the vcan lane's SDO round trips from 2,000/s to 320/s, for a reason
-    /// not found then; this one forgets the armed deadline whenever a wait ends without
-    /// having read the expiry, so the descriptor is never trusted to still be armed.)
+    /// not found then; this one forgets the armed deadline once its expiry is read or
+    /// arming fails, and keeps it through a cancelled wait, whose expiry is then still in
+    /// the descriptor to be read.)
     Precise {
         fd: AsyncFd<Tfd>,
         /// The deadline the descriptor is armed for and has not yet reported.
