@@ -93,13 +93,8 @@ pub(crate) enum Command {
     },
     StopHeartbeat,
     Subscribe(mpsc::UnboundedSender<MasterEvent>),
-    /// A tap, with the frames it wants (`None`: every frame).
-    Tap(mpsc::UnboundedSender<Tapped>, Option<TapFilter>),
+    Tap(mpsc::UnboundedSender<Tapped>),
 }
-
-/// Which tapped frames a tap takes: checked in the driver, so a tap on another thread
-/// is not woken for frames it would drop.
-pub type TapFilter = fn(&Tapped) -> bool;
 
 /// Starts the driver task of a bus. It ends when every handle is dropped or the
 /// in-process bus is gone; a failing interface is retried, not an end.
@@ -132,7 +127,7 @@ fn now() -> std::time::Instant {
 struct Outlets {
     pending: HashMap<RequestId, oneshot::Sender<Result<SdoReply, RequestError>>>,
     subscribers: Vec<mpsc::UnboundedSender<MasterEvent>>,
-    taps: Vec<(mpsc::UnboundedSender<Tapped>, Option<TapFilter>)>,
+    taps: Vec<mpsc::UnboundedSender<Tapped>>,
 }
 
 impl Outlets {
@@ -141,7 +136,7 @@ impl Outlets {
             return;
         }
         let t = Tapped { wall: SystemTime::now(), at: tokio::time::Instant::now(), direction, frame };
-        self.taps.retain(|(tx, wants)| !wants.is_none_or(|w| w(&t)) || tx.send(t.clone()).is_ok());
+        self.taps.retain(|tx| tx.send(t.clone()).is_ok());
     }
 
     fn event(&mut self, ev: MasterEvent) {
@@ -249,7 +244,7 @@ async fn run(
                     Command::StartHeartbeat { node, period } => master.start_heartbeat(node, period, t),
                     Command::StopHeartbeat => master.stop_heartbeat(),
                     Command::Subscribe(tx) => out.subscribers.push(tx),
-                    Command::Tap(tx, filter) => out.taps.push((tx, filter)),
+                    Command::Tap(tx) => out.taps.push(tx),
                 }
             }
             () = timer.sleep_until(deadline) => master.handle_timeout(now()),

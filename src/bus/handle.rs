@@ -187,15 +187,7 @@ impl BusHandle {
     /// Every frame received and sent from now on, with wall-clock time, for recording.
     pub fn tap(&self) -> Result<mpsc::UnboundedReceiver<Tapped>, RequestError> {
         let (tx, rx) = mpsc::unbounded_channel();
-        self.command(Command::Tap(tx, None))?;
-        Ok(rx)
-    }
-
-    /// The frames of the tap that `wants` takes (checked in the driver: a receiver on
-    /// another thread is woken only for those).
-    pub fn tap_where(&self, wants: super::driver::TapFilter) -> Result<mpsc::UnboundedReceiver<Tapped>, RequestError> {
-        let (tx, rx) = mpsc::unbounded_channel();
-        self.command(Command::Tap(tx, Some(wants)))?;
+        self.command(Command::Tap(tx))?;
         Ok(rx)
     }
 }

@@ -44,13 +44,14 @@ struct Hub {
     frames: u64,
     /// Worst-case bits of every frame sent (`frame_bits`).
     bits: u64,
-    /// Passive listeners ([`MemoryBus::analyser`]): each frame is stamped and appended
-    /// as it is put on the bus, and nobody is woken.
-    analysers: Vec<Arc<Mutex<Capture>>>,
+    /// Passive listeners ([`MemoryBus::analyser`]), by id: each frame is stamped and
+    /// appended as it is put on the bus, and nobody is woken.
+    analysers: Vec<(u64, Capture)>,
+    next_analyser: u64,
 }
 
 /// What an [`Analyser`] has recorded.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct Capture {
     frames: Vec<(Instant, Frame)>,
     capacity: usize,
@@ -84,6 +85,7 @@ impl MemoryBus {
                 frames: 0,
                 bits: 0,
                 analysers: Vec::new(),
+                next_analyser: 0,
             })),
         }
     }
@@ -110,9 +112,11 @@ impl MemoryBus {
     /// measurement with it costs the members nothing but the stamp. It keeps up to
     /// `capacity` frames (counted, not kept, beyond); it stops recording when dropped.
     pub fn analyser(&self, capacity: usize) -> Analyser {
-        let capture = Arc::new(Mutex::new(Capture { frames: Vec::with_capacity(capacity), capacity, missed: 0 }));
-        self.hub.lock().expect("hub").analysers.push(Arc::clone(&capture));
-        Analyser { capture, bus: self.clone() }
+        let mut hub = self.hub.lock().expect("hub");
+        let id = hub.next_analyser;
+        hub.next_analyser += 1;
+        hub.analysers.push((id, Capture { frames: Vec::with_capacity(capacity), capacity, missed: 0 }));
+        Analyser { id, bus: self.clone() }
     }
 
     /// Frames sent on this bus so far.
@@ -139,8 +143,7 @@ impl MemoryBus {
             hub.bits += u64::from(frame_bits(frame.len()));
             if !hub.analysers.is_empty() {
                 let now = Instant::now();
-                for a in &hub.analysers {
-                    let mut c = a.lock().expect("capture");
+                for (_, c) in &mut hub.analysers {
                     if c.frames.len() < c.capacity {
                         c.frames.push((now, frame));
                     } else {
@@ -166,7 +169,7 @@ impl MemoryBus {
 /// A passive listener of a [`MemoryBus`] ([`MemoryBus::analyser`]).
 #[derive(Debug)]
 pub struct Analyser {
-    capture: Arc<Mutex<Capture>>,
+    id: u64,
     bus: MemoryBus,
 }
 
@@ -174,19 +177,20 @@ impl Analyser {
     /// Stops recording and gives what was recorded, in the bus's order, and how many
     /// frames did not fit.
     pub fn finish(self) -> (Vec<(Instant, Frame)>, u64) {
-        let mut hub = self.bus.hub.lock().expect("hub");
-        hub.analysers.retain(|a| !Arc::ptr_eq(a, &self.capture));
-        drop(hub);
-        let mut c = self.capture.lock().expect("capture");
-        (std::mem::take(&mut c.frames), c.missed)
+        self.detach().map_or_else(|| (Vec::new(), 0), |c| (c.frames, c.missed))
+    }
+
+    /// Takes the capture off the bus (`None` once taken).
+    fn detach(&self) -> Option<Capture> {
+        let mut hub = self.bus.hub.lock().ok()?;
+        let k = hub.analysers.iter().position(|(id, _)| *id == self.id)?;
+        Some(hub.analysers.swap_remove(k).1)
     }
 }
 
 impl Drop for Analyser {
     fn drop(&mut self) {
-        if let Ok(mut hub) = self.bus.hub.lock() {
-            hub.analysers.retain(|a| !Arc::ptr_eq(a, &self.capture));
-        }
+        self.detach();
     }
 }
 

@@ -592,12 +592,11 @@ impl Shell {
         // `epoll_wait` per SYNC at 1 kHz, measured with perf in `bench cycle`).
         let timer = tokio::time::sleep_until(Instant::from_std(self.core.poll_timeout()));
         tokio::pin!(timer);
-        let mut armed = Some(timer.deadline());
         loop {
             let tick = Instant::from_std(self.core.poll_timeout());
-            if armed != Some(tick) {
+            // A fired timer is armed again, even for the same deadline.
+            if timer.deadline() != tick || timer.is_elapsed() {
                 timer.as_mut().reset(tick);
-                armed = Some(tick);
             }
             tokio::select! {
                 // Events first: the feedback that has come must be seen before a timeout
@@ -657,8 +656,6 @@ impl Shell {
                     let _ = self.published.send(Arc::new(s));
                 }
                 () = timer.as_mut() => {
-                    // Fired: the next turn arms it again, even for the same deadline.
-                    armed = None;
                     self.timeout(&mut events);
                     self.drain().await;
                 }

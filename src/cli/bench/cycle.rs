@@ -1,9 +1,10 @@
 //! `morphd bench cycle`: the supervisor and its simulated drives on the in-process bus at
 //! a SYNC rate, watched by a passive analyser that stamps every frame as it is put on the
-//! bus ([`MemoryBus::analyser`]): the SYNC periods, each cycle's feedback TPDOs (lost when a drive's does not come before
-//! the next SYNC), the host loop's velocity RPDOs (late when not before the next SYNC),
-//! the cycle latency (last feedback TPDO of a cycle to the last RPDO answering it), the
-//! process's CPU time and resident memory. Real time, the multi-thread runtime of `run`.
+//! bus ([`MemoryBus::analyser`]): the SYNC periods, each cycle's feedback TPDOs (lost
+//! when a drive's does not come before the next SYNC), the host loop's velocity RPDOs
+//! (late when not before the next SYNC), the cycle latency (last feedback TPDO of a cycle
+//! to the last RPDO answering it), the process's CPU time and resident memory. Real time,
+//! on the daemon's one-thread runtime (`bus_arg::daemon_runtime`), as `run` has it.
 //!
 //! The process holds the simulated drives too, on a thread of their own (their physics at
 //! 100 kHz is most of the CPU): `cpu_percent` is the whole process's, one core being 100,
