@@ -9,7 +9,7 @@ use std::fmt;
 use std::path::Path;
 
 use super::dictionary::{Access, DeviceInfo, Entry, Object, ObjectDictionary, ObjectKind, ValueExpr};
-use super::ini::{IniError, IniFile, IniSection};
+use super::ini::{IniEntry, IniError, IniFile, IniSection};
 use super::value::{DataType, Value, ValueError, parse_integer};
 use crate::wire::ObjectIndex;
 
@@ -204,6 +204,17 @@ pub fn parse_checked(text: &str, file: &str) -> Result<Loaded, EdsError> {
             message: format!(
                 "{} line(s) start with '#', this one first: read as comments, as Python's INI reader does (CiA 306 comments start with ';')",
                 ini.hash_comments.len()
+            ),
+        });
+    }
+    if let Some(&first) = ini.inline_comments.first() {
+        reader.warnings.borrow_mut().push(EdsWarning {
+            file: file.to_string(),
+            line: first,
+            section: None,
+            message: format!(
+                "{} value(s) end in a ';' comment, this one first: cut off, as python-canopen's INI reader does (CiA 306 comments stand on lines of their own)",
+                ini.inline_comments.len()
             ),
         });
     }
@@ -488,11 +499,22 @@ impl<'a> Reader<'a> {
         let text = |k: &str| s.get(k).map(|e| e.value.clone()).unwrap_or_default();
         Ok(DeviceInfo {
             vendor_name: text("VendorName"),
-            vendor_number: self.u32_key(s, "VendorNumber")?,
+            vendor_number: self.device_number(s, "VendorNumber")?,
             product_name: text("ProductName"),
-            product_number: self.u32_key(s, "ProductNumber")?,
-            revision_number: self.u32_key(s, "RevisionNumber")?,
+            product_number: self.device_number(s, "ProductNumber")?,
+            revision_number: self.device_number(s, "RevisionNumber")?,
         })
+    }
+
+    /// A number of [DeviceInfo]. Empty (`VendorNumber=`, as CANopenNode's editor leaves a
+    /// new profile's) reads as not given, with a warning: the identity to check a drive
+    /// against then comes from the configuration alone, as when the key is missing.
+    fn device_number(&self, section: &IniSection, key: &str) -> Result<Option<u32>, EdsError> {
+        if let Some(e) = section.get(key).filter(|e| e.value.is_empty()) {
+            self.warn(section, e.line, format!("{key} is empty: read as not given"));
+            return Ok(None);
+        }
+        self.u32_key(section, key)
     }
 
     fn commissioned_node_id(&self) -> Result<Option<u8>, EdsError> {
@@ -673,8 +695,54 @@ impl<'a> Reader<'a> {
                 data_type.parse_value(&offset).map_err(|_| bad(EdsErrorKind::BadNodeIdExpression(text.to_string())))?;
             return Ok(Some(ValueExpr { value, plus_node_id: true }));
         }
+        if let Some(value) = self.real_bits(section, e, data_type).or_else(|| self.days_and_ms(section, e, data_type)) {
+            return Ok(Some(ValueExpr { value, plus_node_id: false }));
+        }
         let value = data_type.parse_value(text).map_err(|v| bad(EdsErrorKind::BadValue(v)))?;
         Ok(Some(ValueExpr { value, plus_node_id: false }))
+    }
+
+    /// A TIME_OF_DAY or TIME_DIFFERENCE written as days and milliseconds, two decimal
+    /// numbers, as lely's DCFs do (`ParameterValue=365 43200000`): the CiA 301 layout,
+    /// UNSIGNED28 milliseconds, 4 bits reserved, UNSIGNED16 days, with a warning (CiA 306
+    /// gives such values as hex bytes, which stay the rule). `None` when it is not two
+    /// numbers that fit.
+    fn days_and_ms(&self, section: &IniSection, e: &IniEntry, data_type: DataType) -> Option<Value> {
+        if !matches!(data_type, DataType::TimeOfDay | DataType::TimeDifference) {
+            return None;
+        }
+        let mut words = e.value.split_whitespace();
+        let (days, ms) = (words.next()?.parse::<u16>().ok()?, words.next()?.parse::<u32>().ok()?);
+        if words.next().is_some() || ms >= 1 << 28 {
+            return None;
+        }
+        let mut bytes = ms.to_le_bytes().to_vec();
+        bytes.extend(days.to_le_bytes());
+        self.warn(section, e.line, format!("{}={}: read as {days} days and {ms} ms (lely's form)", e.key, e.value));
+        Some(Value::Bytes(bytes))
+    }
+
+    /// A REAL32 or REAL64 value written in hexadecimal, as lely's DCFs do
+    /// (`ParameterValue=0x40490FDB` is pi): the IEEE 754 bits of the value, the bytes an
+    /// SDO carries, with a warning. CiA 306 does not say how a REAL is written; decimal
+    /// stays the rule. Hex digits beyond the type's width are no such pattern (`None`).
+    fn real_bits(&self, section: &IniSection, e: &IniEntry, data_type: DataType) -> Option<Value> {
+        let digits = e.value.trim().strip_prefix("0x").or_else(|| e.value.trim().strip_prefix("0X"))?;
+        let value = match data_type {
+            DataType::Real32 if digits.len() <= 8 => f64::from(f32::from_bits(u32::from_str_radix(digits, 16).ok()?)),
+            DataType::Real64 if digits.len() <= 16 => f64::from_bits(u64::from_str_radix(digits, 16).ok()?),
+            _ => return None,
+        };
+        if !value.is_finite() {
+            return None;
+        }
+        let name = if data_type == DataType::Real32 { "REAL32" } else { "REAL64" };
+        self.warn(
+            section,
+            e.line,
+            format!("{}={}: a {name} in hex, read as its IEEE 754 bits: {value}", e.key, e.value),
+        );
+        Some(Value::Real(value))
     }
 
     /// Whether `key` is written in hexadecimal and reads negative (two's complement).

@@ -38,6 +38,11 @@ pub struct IniFile {
     /// `#` too (python-canopen's e35.eds comments keys out so), and Python's INI reader
     /// takes both. Read as comments; the EDS reader warns about them.
     pub hash_comments: Vec<usize>,
+    /// Lines whose value ends in a `;` comment after white space (`Value=1 ; note`, as in
+    /// Elmo's DCFs): CiA 306 has comments on lines of their own only, Python's INI reader
+    /// as python-canopen sets it up (`inline_comment_prefixes=(';',)`) cuts them off.
+    /// Cut off the same way; the EDS reader warns about them.
+    pub inline_comments: Vec<usize>,
 }
 
 /// A line that is not INI (its line is in the variant; the messages leave it to the
@@ -52,6 +57,13 @@ pub enum IniError {
     DuplicateSection { line: usize, name: String, first: usize },
     #[error("key {key:?} appears twice in [{section}] (first at line {first})")]
     DuplicateKey { line: usize, section: String, key: String, first: usize },
+}
+
+/// Where a `;` comment starts in a value: a `;` after white space, as Python's INI
+/// reader finds one (a `;` inside a word, `a;b`, is part of the value).
+fn inline_comment(value: &str) -> Option<usize> {
+    let bytes = value.as_bytes();
+    (1..bytes.len()).find(|&i| bytes[i] == b';' && bytes[i - 1].is_ascii_whitespace())
 }
 
 impl IniFile {
@@ -96,6 +108,13 @@ impl IniFile {
                     first: section.entries[first].line,
                 });
             }
+            let value = match inline_comment(value) {
+                Some(at) => {
+                    file.inline_comments.push(line);
+                    &value[..at]
+                }
+                None => value,
+            };
             section.by_key.insert(folded, section.entries.len());
             section.entries.push(IniEntry { key, value: value.trim().to_string(), line });
         }
@@ -110,6 +129,16 @@ impl IniFile {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_semicolon_comment_after_a_value_is_cut_off_and_its_line_kept() {
+        let f = IniFile::parse("[A]\nx=0x10 ; the gain\ny=a;b\nz=two\t; tab\n").unwrap();
+        let a = f.section("a").unwrap();
+        assert_eq!(a.get("x").unwrap().value, "0x10");
+        assert_eq!(a.get("y").unwrap().value, "a;b", "a ';' inside a word is the value's");
+        assert_eq!(a.get("z").unwrap().value, "two");
+        assert_eq!(f.inline_comments, vec![2, 4]);
+    }
 
     #[test]
     fn sections_and_keys_keep_their_lines() {

@@ -411,3 +411,55 @@ fn what_real_files_get_wrong_is_read_with_a_warning() {
     let e = err_of(&one_var("DataType=0x0005\nAccessType=ro\nDefualtValue=1\n"));
     assert_eq!(e.kind, EdsErrorKind::UnknownKey);
 }
+
+/// Three constructs of real vendor files that python-canopen loads and morphd refused,
+/// each read now with a warning on its line (written from their shapes, no vendor file
+/// needed): CANopenNode's `example/DS301_profile.eds` leaves `VendorNumber=` and
+/// `ProductNumber=` empty in a new profile; lely's `test/co-sdev.dcf` writes its REAL32
+/// and REAL64 values as their IEEE 754 bits in hex (0x40490FDB and 0x400921FB54442D18 are
+/// pi) and its TIME_OF_DAY as days and milliseconds; Elmo's DCFs put a `; comment`
+/// after a value.
+#[test]
+fn an_empty_vendor_number_a_real_in_hex_and_a_comment_after_a_value_are_read() {
+    let text = format!(
+        "[DeviceInfo]\nVendorName=\nVendorNumber=\nProductName=New Product\nProductNumber=\nRevisionNumber=0\n{}\
+         [2000]\nParameterName=r32\nObjectType=0x7\nDataType=0x0008\nAccessType=rw\nParameterValue=0x40490FDB\n\
+         [2001]\nParameterName=r64\nObjectType=0x7\nDataType=0x0011\nAccessType=rw\nParameterValue=0x400921FB54442D18\n\
+         [2002]\nParameterName=gain\nObjectType=0x7\nDataType=0x0006\nAccessType=rw\nDefaultValue=100 ; [mA]\n\
+         [2003]\nParameterName=plain real\nObjectType=0x7\nDataType=0x0008\nAccessType=rw\nDefaultValue=1.5\n\
+         [2004]\nParameterName=time\nObjectType=0x7\nDataType=0x000C\nAccessType=rw\nParameterValue=365 43200000\n",
+        header(&[0x2000, 0x2001, 0x2002, 0x2003, 0x2004])
+    );
+    let l = loaded(&text);
+    assert_eq!(l.od.device.vendor_number, None);
+    assert_eq!(l.od.device.product_number, None);
+    assert_eq!(l.od.device.revision_number, Some(0));
+    let value = |index: u16| {
+        let e = l.od.entry(ObjectIndex::new(index, 0)).unwrap();
+        e.parameter_value.as_ref().or(e.default.as_ref()).unwrap().value.clone()
+    };
+    assert_eq!(value(0x2000), Value::Real(f64::from(std::f32::consts::PI)));
+    assert_eq!(value(0x2001), Value::Real(std::f64::consts::PI));
+    assert_eq!(value(0x2002), Value::Unsigned(100));
+    assert_eq!(value(0x2003), Value::Real(1.5), "a decimal REAL is read as before, no warning");
+    let said = |what: &str| l.warnings.iter().find(|w| w.message.contains(what)).map(|w| w.line);
+    // 43,200,000 ms = 0x0293_2E00, then 365 days = 0x016D, little-endian.
+    assert_eq!(value(0x2004), Value::Bytes(vec![0x00, 0x2E, 0x93, 0x02, 0x6D, 0x01]));
+    assert_eq!(said("VendorNumber is empty"), Some(3));
+    assert_eq!(said("ProductNumber is empty"), Some(5));
+    assert_eq!(said("a REAL32 in hex, read as its IEEE 754 bits: 3.14159"), Some(19));
+    assert_eq!(said("a REAL64 in hex, read as its IEEE 754 bits: 3.14159"), Some(25));
+    assert_eq!(said("1 value(s) end in a ';' comment"), Some(31));
+    assert_eq!(said("read as 365 days and 43200000 ms"), Some(43));
+    assert_eq!(l.warnings.len(), 6, "{:?}", l.warnings);
+    // What is still wrong stays refused: a hex REAL wider than its type, a '#' after a
+    // value (python-canopen refuses it too), a DeviceInfo number that is no number.
+    let wide = one_var("DataType=0x0008\nAccessType=rw\nDefaultValue=0x1400921FB5\n");
+    assert!(matches!(err_of(&wide).kind, EdsErrorKind::BadValue(_)), "{}", err_of(&wide));
+    let hash = one_var("DataType=0x0006\nAccessType=rw\nDefaultValue=100 # mA\n");
+    assert!(matches!(err_of(&hash).kind, EdsErrorKind::BadValue(_)), "{}", err_of(&hash));
+    let time = one_var("DataType=0x000C\nAccessType=rw\nDefaultValue=1 2 3\n");
+    assert!(matches!(err_of(&time).kind, EdsErrorKind::BadValue(_)), "{}", err_of(&time));
+    let vendor = format!("[DeviceInfo]\nVendorNumber=maxon\n{}", one_var("DataType=0x0006\nAccessType=rw\n"));
+    assert!(matches!(err_of(&vendor).kind, EdsErrorKind::BadValue(_)), "{}", err_of(&vendor));
+}
