@@ -3,7 +3,10 @@
 //! 1. the sans-I/O router (`Master::handle_frame` + `poll_event`) on TPDO traffic,
 //! 2. frames through the whole driver task from an in-process bus to a subscriber,
 //! 3. SDO round trips per second to a simulated drive on the in-process bus,
-//! 4. the actuator model's steps per second.
+//! 4. the actuator model's steps per second,
+//! 5. the simulated EPOS2 nodes (CANopen node, CiA 402 device, sampled regulators,
+//!    plant) in simulated seconds per wall second, one drive and four, enabled and
+//!    holding position against the skin, with a SYNC and its TPDOs every millisecond.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -128,10 +131,102 @@ fn physics() {
     report("simulated EPOS2 motion periods (1 ms of drive time each)", 20_000, t0.elapsed(), "periods");
 }
 
+/// An expedited SDO download of `data` (1, 2 or 4 bytes) to `node`, as a master sends it.
+fn sdo_download(node: NodeId, at: ObjectIndex, data: &[u8]) -> Frame {
+    let command = match data.len() {
+        1 => 0x2F,
+        2 => 0x2B,
+        _ => 0x23,
+    };
+    let mut b = [command, at.index as u8, (at.index >> 8) as u8, at.sub, 0, 0, 0, 0];
+    b[4..4 + data.len()].copy_from_slice(data);
+    Frame::new(morphd::canopen::cob::sdo_rx(node), &b).unwrap()
+}
+
+/// Simulated seconds per wall second of `drives` simulated EPOS2s, each enabled in
+/// profile position mode (NMT operational, shutdown, switch on, enable operation over
+/// SDO) and holding against the skin, with a SYNC every millisecond as the daemon sends
+/// it, each answered by the drive's TPDO1 (set SYNC-cyclic).
+fn sim_speed(drives: u8, simulated_s: u64) {
+    use morphd::od::objects as o;
+    let config = morphd::config::builtin();
+    let od = Arc::new(morphd::od::epos2());
+    let t0 = Instant::now();
+    let mut nodes: Vec<_> = (1..=drives)
+        .map(|k| morphd::sim::node::SimNode::new(NodeId::new(k).unwrap(), &config, Arc::clone(&od), t0))
+        .collect();
+    let sync = morphd::canopen::sync::sync_frame();
+    let start = Frame::new(CobId::new(0).unwrap(), &[0x01, 0]).unwrap();
+    // TPDO1 (the statusword) at every SYNC, set while pre-operational.
+    let tpdo1_type = ObjectIndex::new(0x1800, 2);
+    let mut setup: Vec<Frame> = nodes.iter().map(|n| sdo_download(n.node(), tpdo1_type, &[1])).collect();
+    setup.push(start);
+    for n in &nodes {
+        let node = n.node();
+        setup.push(sdo_download(node, o::MODES_OF_OPERATION, &[1]));
+        for cw in [6u16, 7, 15] {
+            setup.push(sdo_download(node, o::CONTROLWORD, &cw.to_le_bytes()));
+        }
+    }
+    let mut now = t0;
+    let mut frames_out = 0u64;
+    for f in setup {
+        now += Duration::from_millis(1);
+        for n in nodes.iter_mut() {
+            n.handle_frame(f, now);
+            while n.poll_transmit(now).is_some() {}
+        }
+    }
+    let enabled = nodes.iter().filter(|n| n.snapshot().state == morphd::cia402::State::OperationEnabled).count();
+    assert_eq!(enabled, nodes.len(), "every simulated drive enabled");
+    let wall = Instant::now();
+    let end = now + Duration::from_secs(simulated_s);
+    let mut next_sync = now;
+    while now < end {
+        let due = nodes.iter().map(|n| n.poll_timeout()).min().unwrap().min(next_sync);
+        now = due.max(now);
+        if now >= next_sync {
+            for n in nodes.iter_mut() {
+                n.handle_frame(sync, now);
+            }
+            next_sync += Duration::from_millis(1);
+        }
+        for n in nodes.iter_mut() {
+            n.handle_timeout(now);
+            while n.poll_transmit(now).is_some() {
+                frames_out += 1;
+            }
+        }
+    }
+    let took = wall.elapsed();
+    assert!(frames_out >= simulated_s * 1000, "the drives answered the SYNCs ({frames_out} frames)");
+    println!(
+        "simulated EPOS2 x{drives}: {:>8.1} x real time   ({simulated_s} simulated s in {:.3} s, {frames_out} frames sent)",
+        simulated_s as f64 / took.as_secs_f64(),
+        took.as_secs_f64()
+    );
+}
+
 fn main() {
+    // `cargo bench --bench throughput -- sim`: only the parts whose name contains `sim`
+    // (router, driver, sdo, physics, sim); every part without an argument.
+    let only: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let run = |part: &str| only.is_empty() || only.iter().any(|o| part.contains(o.as_str()));
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    router();
-    driver_task(&rt);
-    sdo_round_trips(&rt);
-    physics();
+    if run("router") {
+        router();
+    }
+    if run("driver") {
+        driver_task(&rt);
+    }
+    if run("sdo") {
+        sdo_round_trips(&rt);
+    }
+    if run("physics") {
+        physics();
+    }
+    if run("sim") {
+        sim_speed(1, 20);
+        sim_speed(4, 20);
+    }
 }

@@ -2,11 +2,41 @@
 # The one test command: format check, build, lint, docs, unit and in-process tests
 # (the layering check among them: tests/layering.rs), then the real-kernel
 # vcan lane (scripts/vcan-test.sh) and the operator page in headless Chromium
-# (scripts/page-test.sh). Usage: scripts/test.sh   (from any folder)
+# (scripts/page-test.sh). Usage: scripts/test.sh [--load N]   (from any folder)
+# --load N runs N busy loops beside the suite for its whole length (a busy PC or CI
+# machine, as the README's testing section measures it); they end with the script.
 # MORPHD_SKIP_VCAN=1 skips the lane, MORPHD_SKIP_PAGE=1 the page test (each says so);
 # CI always runs both. MORPHD_WORLD_SEEDS (default 300) sets the release world run's seeds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+t_start=$(date +%s)
+
+load=0
+while [ $# -gt 0 ]; do
+    case $1 in
+        --load)
+            [ $# -ge 2 ] && [[ $2 =~ ^[0-9]+$ ]] && [ "$2" -le 64 ] || { echo "test.sh: --load takes a number of busy loops, 0..64 (got '${2:-}')"; exit 2; }
+            load=$2
+            shift 2
+            ;;
+        *)
+            echo "test.sh: unknown argument '$1' (accepted: --load N)"
+            exit 2
+            ;;
+    esac
+done
+busy=()
+stop_load() {
+    for p in "${busy[@]}"; do kill "$p" 2>/dev/null || true; done
+}
+if [ "$load" -gt 0 ]; then
+    for _ in $(seq "$load"); do
+        bash -c 'while :; do :; done' &
+        busy+=($!)
+    done
+    echo "== load: $load busy loop(s) beside the suite (pids ${busy[*]})"
+fi
+trap stop_load EXIT
 
 # rustfmt and clippy come with rustup's default profile; a minimal toolchain lacks them,
 # and then they are installed here, never skipped.
@@ -34,7 +64,7 @@ echo "== rustdoc (warnings are errors: broken intra-doc links too)"
 RUSTDOCFLAGS="-D warnings" cargo doc --locked --no-deps --features vcan
 
 log=$(mktemp)
-trap 'rm -f "$log"' EXIT
+trap 'rm -f "$log"; stop_load' EXIT
 status=0
 echo "== unit and in-process tests (the world: 24 seeds here, with debug assertions)"
 MORPHD_WORLD_SEEDS=${MORPHD_WORLD_SEEDS_DEBUG:-24} cargo test --locked --lib --bins --tests 2>&1 | tee "$log" || status=$?
@@ -79,4 +109,5 @@ failed=$(grep -Eo '[0-9]+ failed;' "$log" | awk '{s+=$1} END {print s+0}')
 echo
 echo "page: ${page:-FAILED}"
 echo "rust: ${passed} passed, ${failed} failed"
+echo "took: $(( $(date +%s) - t_start )) s$([ "$load" -gt 0 ] && echo " with $load busy loop(s)")"
 exit "$status"

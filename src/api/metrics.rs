@@ -43,6 +43,11 @@ pub fn render(status: &Status, bus: &BusCounters) -> String {
             status.counters.heartbeat_losses,
         ),
         ("morphd_emcy_total", "EMCY messages received.", status.counters.emcy),
+        (
+            "morphd_feedback_late_total",
+            "Drives found with late feedback TPDOs, each drive at each stall (the log tells repeats as sums).",
+            status.counters.feedback_late,
+        ),
         ("morphd_bus_outages_total", "Times the bus went down.", u64::from(status.bus.outages)),
         (
             "morphd_kernel_drops_total",

@@ -123,7 +123,9 @@ impl Link {
             let drops = self.kernel_drops();
             if drops > self.drops_reported {
                 self.drops_reported = drops;
-                tracing::warn!(bus = %self.name, "the kernel dropped received frames: {drops} so far");
+                // Debug only: the supervisor tells it once per burst (its event log sums
+                // repeats); a tool without one has the count in its result.
+                tracing::debug!(bus = %self.name, "the kernel dropped received frames: {drops} so far");
                 // The drop count first, then the frame that came after the drops.
                 self.queue.push_back(Input::Link(LinkEvent::KernelDrops { bus: self.name.clone(), total: drops }));
             }

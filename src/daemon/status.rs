@@ -65,6 +65,9 @@ pub struct Counters {
     pub setpoints_refused: u64,
     /// Accepted set-points replaced by a later one before the drives took them.
     pub setpoints_superseded: u64,
+    /// Drives found with late feedback TPDOs (each drive at each stall), whether the log
+    /// told it alone or in a sum.
+    pub feedback_late: u64,
 }
 
 /// The bus under the drives, as the supervisor last heard from its driver.

@@ -48,6 +48,9 @@ pub struct Snapshot {
     /// The profile position target (mm) and the set-points taken since power-on.
     pub target_mm: f64,
     pub set_points_taken: u64,
+    /// Regulation time dropped so far because the host ran the simulation too late
+    /// ([`SimNode::drop_lag`]); zero on a virtual clock and on an idle host.
+    pub regulation_dropped: Duration,
 }
 
 #[derive(Debug)]
@@ -74,6 +77,9 @@ pub struct SimNode {
     mm_per_count: f64,
     /// The last heartbeat of the node 0x1016:01 watches; monitoring starts with the first.
     consumer_last: Option<Instant>,
+    /// Regulation time dropped because the host ran the simulation too late
+    /// ([`SimNode::drop_lag`]).
+    dropped: Duration,
 }
 
 impl SimNode {
@@ -108,6 +114,7 @@ impl SimNode {
             tpdo_last_at: [None; 4],
             mm_per_count: config.mechanism.travel_mm_per_rev / f64::from(config.mechanism.encoder_counts_per_rev),
             consumer_last: None,
+            dropped: Duration::ZERO,
         };
         // The rig's switches are wired as the configuration says, and not pressed: each
         // configured input at its inactive level (`input:PIN:high|low` changes that).
@@ -165,7 +172,28 @@ impl SimNode {
             fault: self.drive.fault,
             target_mm: self.drive.target_counts() * self.mm_per_count,
             set_points_taken: self.drive.set_points_taken,
+            regulation_dropped: self.dropped,
         }
+    }
+
+    /// Drops the application cycles more than `max` behind `now`, whole milliseconds:
+    /// they are not run, so the regulation and the physics stand still over them, as if
+    /// the drive's processor had been halted; the time is counted
+    /// ([`Snapshot::regulation_dropped`]). A real drive never falls behind its bus; a
+    /// simulated one on a starved host does, and one that caught up every cycle before
+    /// it answered would answer its bus late, or never when its regulation runs slower
+    /// than real time (a debug build on a loaded machine), and look absent. For the
+    /// runner in real time only: on a virtual clock nothing falls behind. Returns the
+    /// time dropped now.
+    pub fn drop_lag(&mut self, now: Instant, max: Duration) -> Duration {
+        let behind = now.saturating_duration_since(self.next_cycle);
+        if behind <= max {
+            return Duration::ZERO;
+        }
+        let skip = Duration::from_millis(u64::try_from((behind - max).as_millis()).unwrap_or(u64::MAX));
+        self.next_cycle += skip;
+        self.dropped += skip;
+        skip
     }
 
     /// The consumer heartbeat entry 0x1016:01: the watched node and its time.

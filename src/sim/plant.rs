@@ -137,31 +137,51 @@ impl Physics {
     /// One step of `dt` with the bridge voltage `u` (limited to the supply here, as the
     /// bridge cannot give more).
     pub fn step(&mut self, u: f64) {
+        self.steps(u, 1);
+    }
+
+    /// `n` steps of `dt` with the same bridge voltage `u` (a current regulator's sample):
+    /// the plant's constants are worked out once for them, not at every step (a third of
+    /// the simulated drive's time went to their divisions).
+    pub fn steps(&mut self, u: f64, n: usize) {
         let p = &self.plant;
         let m = &p.motor;
         let dt = self.dt;
-        let s = &mut self.motion;
         let u = u.clamp(-m.supply_v, m.supply_v);
-        s.voltage_v = u;
-        // Electrical part, exact for a step of constant u and w: L di/dt = u - r i - k_e w.
-        let i_inf = (u - m.back_emf_v_s_per_rad * s.speed_rad_s) / m.resistance_ohm;
-        s.current_a = i_inf + (s.current_a - i_inf) * self.elec_decay;
-        if self.locked {
-            s.speed_rad_s = 0.0;
-            return;
-        }
-        // Mechanical part: J dw/dt = k_t i - B w - T_l (semi-implicit Euler, stable for any B).
-        let load = p.load_torque_nm(s.angle_rad * p.travel_mm_per_rad);
-        let torque = m.torque_constant_nm_per_a * s.current_a - load - self.external_torque_nm;
-        s.speed_rad_s =
-            (s.speed_rad_s + dt * torque / m.inertia_kg_m2) / (1.0 + dt * m.friction_nm_s_per_rad / m.inertia_kg_m2);
+        let per_ohm = 1.0 / m.resistance_ohm;
+        // The skin's torque per radian of the motor: its force per mm of actuator (the
+        // divider's share) times mm per radian, twice, N m per rad (F dx = T dtheta).
+        let divider = if p.mechanism_stiffness_n_per_mm <= 0.0 {
+            1.0
+        } else {
+            p.mechanism_stiffness_n_per_mm / (p.mechanism_stiffness_n_per_mm + p.skin_stiffness_n_per_mm)
+        };
+        let load_per_rad = p.skin_stiffness_n_per_mm * divider * p.travel_mm_per_rad * p.travel_mm_per_rad / 1000.0;
+        let dt_per_inertia = dt / m.inertia_kg_m2;
+        let damping = 1.0 / (1.0 + dt * m.friction_nm_s_per_rad / m.inertia_kg_m2);
         // Dry friction: it takes up to its torque's worth of speed per step, and holds a
         // shaft it can stop (stiction).
-        let dry = p.coulomb_friction_nm * dt / m.inertia_kg_m2;
-        if dry > 0.0 {
-            s.speed_rad_s = if s.speed_rad_s.abs() <= dry { 0.0 } else { s.speed_rad_s - dry * s.speed_rad_s.signum() };
+        let dry = p.coulomb_friction_nm * dt_per_inertia;
+        let s = &mut self.motion;
+        s.voltage_v = u;
+        for _ in 0..n {
+            // Electrical part, exact for a step of constant u and w: L di/dt = u - r i - k_e w.
+            let i_inf = (u - m.back_emf_v_s_per_rad * s.speed_rad_s) * per_ohm;
+            s.current_a = i_inf + (s.current_a - i_inf) * self.elec_decay;
+            if self.locked {
+                s.speed_rad_s = 0.0;
+                continue;
+            }
+            // Mechanical part: J dw/dt = k_t i - B w - T_l (semi-implicit Euler, stable for any B).
+            let torque =
+                m.torque_constant_nm_per_a * s.current_a - load_per_rad * s.angle_rad - self.external_torque_nm;
+            s.speed_rad_s = (s.speed_rad_s + torque * dt_per_inertia) * damping;
+            if dry > 0.0 {
+                s.speed_rad_s =
+                    if s.speed_rad_s.abs() <= dry { 0.0 } else { s.speed_rad_s - dry * s.speed_rad_s.signum() };
+            }
+            s.angle_rad += s.speed_rad_s * dt;
         }
-        s.angle_rad += s.speed_rad_s * dt;
     }
 }
 

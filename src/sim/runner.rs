@@ -106,6 +106,41 @@ pub fn spawn_thread(
     Ok(SimHandle { tx })
 }
 
+/// How far a simulated drive's regulation may fall behind the host's clock, in real
+/// time, before the cycles behind are dropped ([`SimNode::drop_lag`]): the most catching
+/// up a frame waits for before it is answered. 20 ms: a tenth of the daemon's SDO
+/// timeout, a fifth of the host loop's feedback timeout.
+pub const MAX_LAG: Duration = Duration::from_millis(20);
+
+/// How often dropped regulation time is told in the log: the first at once, then at most
+/// one line per this interval with the total, so a starved host does not also flood the
+/// log.
+const TELL_DROPPED_EVERY: Duration = Duration::from_secs(10);
+
+/// The dropped regulation time of a runner's drives, told now and then.
+struct Dropped {
+    total: Duration,
+    told: Duration,
+    told_at: Option<Instant>,
+}
+
+impl Dropped {
+    fn note(&mut self, sims: &mut [SimNode], now: std::time::Instant) {
+        let dropped: Duration = sims.iter_mut().map(|s| s.drop_lag(now, MAX_LAG)).sum();
+        self.total += dropped;
+        let due = self.told_at.is_none_or(|t| Instant::now() >= t + TELL_DROPPED_EVERY);
+        if self.total > self.told && due {
+            tracing::warn!(
+                "the simulated drives fell more than {} ms behind real time (a busy host): {} ms of their regulation dropped so far, the physics standing still over it",
+                MAX_LAG.as_millis(),
+                self.total.as_millis()
+            );
+            self.told = self.total;
+            self.told_at = Some(Instant::now());
+        }
+    }
+}
+
 async fn run(
     mut port: Link,
     mut sims: Vec<SimNode>,
@@ -113,8 +148,12 @@ async fn run(
     own_thread: bool,
 ) -> Result<(), BusError> {
     let mut commands_open = true;
+    let mut dropped = Dropped { total: Duration::ZERO, told: Duration::ZERO, told_at: None };
     loop {
         let now = Instant::now().into_std();
+        if own_thread {
+            dropped.note(&mut sims, now);
+        }
         for s in sims.iter_mut() {
             while let Some(f) = s.poll_transmit(now) {
                 // A frame sent while the link is down is lost, as on a real bus.
@@ -134,6 +173,9 @@ async fn run(
             received = port.recv() => match received {
                 Ok(Input::Frame(f)) => {
                     let now = Instant::now().into_std();
+                    if own_thread {
+                        dropped.note(&mut sims, now);
+                    }
                     for s in sims.iter_mut() {
                         s.handle_frame(f, now);
                     }
@@ -163,6 +205,9 @@ async fn run(
             },
             () = timer => {
                 let now = Instant::now().into_std();
+                if own_thread {
+                    dropped.note(&mut sims, now);
+                }
                 for s in sims.iter_mut() {
                     s.handle_timeout(now);
                 }

@@ -7,6 +7,7 @@
 
 use std::time::Instant;
 
+use super::repeats::Cause;
 use super::{Core, Job};
 use crate::canopen::master::LinkEvent;
 use crate::daemon::events::{Event, Kind, Severity};
@@ -38,7 +39,13 @@ impl Core {
             LinkEvent::Up { .. } => Severity::Warn,
             LinkEvent::KernelDrops { .. } => Severity::Warn,
         };
-        self.note(Event::new(severity, Kind::Bus, describe_link(&ev)));
+        let e = Event::new(severity, Kind::Bus, describe_link(&ev));
+        match &ev {
+            // Drops come in bursts (an EMCY storm: 59,000 frames told 442 times): the
+            // first at once, the rest as sums with the total (the status has it always).
+            LinkEvent::KernelDrops { total, .. } => self.note_repeating(Cause::KernelDrops, *total, e, now),
+            _ => self.note(e),
+        }
         match ev {
             LinkEvent::Down { bus, reason } => {
                 self.bus.name = bus;

@@ -11,7 +11,7 @@
 //! shutdown), `jobs` (procedures started and ended), `tick` with `trim` and `watch`
 //! (the timers), `host` (the host's position loop), `foreign` (motion morphd did not
 //! command), `link` (bus outages), `reference` (re-referencing), `emcy` (storms told in
-//! sums). Per-drive state is one `slot::DriveSlot` each; `DriveStatus` is built from it
+//! sums), `repeats` (notices of one cause, such as late feedback, told in sums). Per-drive state is one `slot::DriveSlot` each; `DriveStatus` is built from it
 //! in `status()` only.
 
 mod admission;
@@ -27,6 +27,7 @@ mod jobs;
 mod link;
 pub mod policy;
 mod reference;
+mod repeats;
 mod setpoint;
 mod slot;
 mod stop;
@@ -132,6 +133,8 @@ pub struct Core {
     estop_cause: Option<String>,
     /// EMCYs per node and code since the start or the last reset (storms told in sums).
     emcy_seen: emcy::Tallies,
+    /// Notices of one cause held and told as sums (`repeats`).
+    repeats: repeats::Repeats,
     recording: Option<Counts>,
     actions: VecDeque<Action>,
     t0: Instant,
@@ -174,6 +177,7 @@ impl Core {
             events: VecDeque::new(),
             estop_cause: None,
             emcy_seen: emcy::Tallies::new(),
+            repeats: repeats::Repeats::new(),
             recording: None,
             actions: VecDeque::new(),
             t0: now,

@@ -1180,3 +1180,75 @@ fn a_reset_right_after_an_estop_delivers_the_stops_not_yet_seen_first() {
     b.feedback(0, 0x0217, 0.0, 0.0);
     assert!(!b.actions().iter().any(|a| matches!(a, Action::QuickStopBySdo(_))));
 }
+
+/// A host that stalls every 200 ms for 30 s (feedback late 150 times on every drive):
+/// the first stall is told at once, the rest in one sum per 10 s with the count, the
+/// drives and the worst lateness; the counter has every one; a fault after it (a drive
+/// silent past its budget, while the sum of its first lateness is held) is told at once.
+#[test]
+fn late_feedback_of_a_busy_host_is_told_once_then_in_sums_and_a_fault_is_never_held() {
+    use crate::daemon::events::{Kind, Severity};
+    let mut b = bench_with(|c| c.network.master_heartbeat = Some(Duration::from_millis(100)));
+    let period = b.config.network.sync_period;
+    b.sync_period(0, 9, ENABLED_REACHED, 0.0);
+    events(&mut b);
+    let mut log = Vec::new();
+    let stalls = 150u64;
+    for k in 1..=stalls {
+        // 180 ms of feedback on time, then a stall of 30 ms (40 ms at every tenth).
+        for _ in 0..18 {
+            b.sync_period(1, 9, ENABLED_REACHED, 0.0);
+        }
+        b.t += if k % 10 == 0 { 4 * period } else { 3 * period };
+        b.core.handle_timeout(b.t);
+        log.extend(events(&mut b));
+    }
+    let late: Vec<_> = log.iter().filter(|e| e.message.contains("feedback TPDO late")).collect();
+    // The first at once (t = 0.2 s), then sums at about 10, 20 and 30 s.
+    assert_eq!(late.len(), 4, "{late:#?}");
+    assert!(late[0].message.starts_with("node(s) 1,2,3,4: feedback TPDO late (up to 30 ms)"), "{:?}", late[0]);
+    let sum = late[1];
+    assert!(
+        sum.message.contains(
+            " more time(s) in 10 s, node(s) 1,2,3,4, worst 40 ms late; the latest: node(s) 1,2,3,4: feedback TPDO late"
+        ),
+        "{}",
+        sum.message
+    );
+    assert_eq!((sum.severity, sum.nodes.clone()), (Severity::Info, vec![1, 2, 3, 4]));
+    let told: u64 = late[1..].iter().map(|e| e.message.split(' ').next().unwrap().parse::<u64>().unwrap()).sum();
+    assert!(told < stalls && told + 1 >= stalls - 10, "the sums add up to the stalls held: {told} + 1 of {stalls}");
+    assert_eq!(b.core.status().counters.feedback_late, 4 * stalls, "every drive at every stall counted");
+    // Drive 2 goes silent past its budget (300 ms): its lateness joins the sum, the
+    // fault is told at once.
+    for _ in 0..31 {
+        b.sync_period(1, 1, ENABLED_REACHED, 0.0);
+    }
+    let e = events(&mut b);
+    let faults: Vec<_> = e.iter().filter(|e| e.kind == Kind::Fault).collect();
+    assert_eq!(faults.len(), 1, "{e:#?}");
+    assert!(faults[0].message.contains("feedback lost: no feedback TPDO for 300 ms"), "{:?}", faults[0]);
+    assert!(!e.iter().any(|e| e.message.contains("feedback TPDO late")), "held in the sum: {e:#?}");
+}
+
+/// Kernel drops in a burst (an EMCY storm overflowing the socket): the first total at
+/// once, the later totals as one sum, the status always with the latest total.
+#[test]
+fn kernel_drops_in_a_burst_are_one_line_then_a_sum() {
+    use crate::canopen::master::LinkEvent;
+    let mut b = bench();
+    events(&mut b);
+    for k in 1..=500u64 {
+        b.t += Duration::from_millis(25);
+        b.core.handle_event(MasterEvent::Link(LinkEvent::KernelDrops { bus: "can0".into(), total: k * 150 }), b.t);
+    }
+    let lines: Vec<_> = events(&mut b).into_iter().filter(|e| e.message.contains("dropped received frames")).collect();
+    assert_eq!(lines.len(), 1 + 1, "the first, then one sum at 10 s (the rest held): {lines:#?}");
+    assert!(lines[0].message.contains("(150 so far)"), "{}", lines[0].message);
+    assert!(
+        lines[1].message.starts_with("400 more time(s) in 10 s, 60150 frames dropped so far"),
+        "{}",
+        lines[1].message
+    );
+    assert_eq!(b.core.status().bus.kernel_drops, 75_000, "the status has the latest total, held or not");
+}

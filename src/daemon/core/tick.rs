@@ -3,6 +3,7 @@
 
 use std::time::{Duration, Instant};
 
+use super::repeats::Cause;
 use super::watch::Lateness;
 use super::{Action, Core, TICK, trim};
 use crate::canopen::NodeId;
@@ -64,21 +65,23 @@ impl Core {
                 Lateness::Late { index, behind } => stale.push((self.drives[index].node, behind)),
             }
         }
-        // One line per stall, naming every drive it concerns.
-        for (list, what) in [(held, "holding"), (stale, "values stale")] {
+        // One line per stall, naming every drive it concerns; the stalls within
+        // `repeats::REPEAT_EVERY` of the one told are told as one sum (counted all).
+        for (list, holding) in [(held, true), (stale, false)] {
             if list.is_empty() {
                 continue;
             }
+            self.counters.feedback_late += list.len() as u64;
             let nodes: Vec<NodeId> = list.iter().map(|(n, _)| *n).collect();
             let ms = list.iter().map(|(_, b)| b.as_millis()).max().unwrap_or(0);
             let names: Vec<String> = nodes.iter().map(ToString::to_string).collect();
-            self.note(
-                Event::info(
-                    Kind::Drive,
-                    format!("node(s) {}: feedback TPDO late (up to {ms} ms): {what}", names.join(",")),
-                )
-                .nodes(&nodes),
-            );
+            let what = if holding { "holding" } else { "values stale" };
+            let e = Event::info(
+                Kind::Drive,
+                format!("node(s) {}: feedback TPDO late (up to {ms} ms): {what}", names.join(",")),
+            )
+            .nodes(&nodes);
+            self.note_repeating(Cause::FeedbackLate { holding }, u64::try_from(ms).unwrap_or(u64::MAX), e, now);
         }
     }
 
@@ -88,6 +91,7 @@ impl Core {
         self.now = now;
         self.confirm_stops(now);
         self.tell_emcy_repeats(now);
+        self.tell_repeats(now);
         self.watch_feedback(now);
         self.handshake_overdue(now);
         if now < self.next_tick {

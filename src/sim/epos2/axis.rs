@@ -156,9 +156,7 @@ impl Axis {
         let supply = self.physics.plant.motor.supply_v;
         for _ in 0..CURRENT_SAMPLES_PER_MOTION {
             let u = self.current.sample(demand_a, self.physics.motion.current_a, supply);
-            for _ in 0..self.physics_steps {
-                self.physics.step(u);
-            }
+            self.physics.steps(u, self.physics_steps);
         }
     }
 }
