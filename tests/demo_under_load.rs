@@ -72,6 +72,13 @@ fn the_demo_holds_its_flight_case_under_busy_cores_and_60_ms_stalls_and_a_long_s
     let (_, s) = http(&addr, "GET", "/api/status", None);
     assert_eq!(s["counters"]["heartbeat_losses"], 0, "{s}");
     eprintln!("{stalls} stalls of 60 ms under {cores} busy loops: no fault; log: {}", s["log"]);
+    // Every stall makes the feedback late; the log tells the first and then one sum per
+    // 10 s (issue 35: 501 of 514 lines were these), the counter has them all.
+    let late =
+        s["log"].as_array().unwrap().iter().filter(|l| l.as_str().unwrap().contains("feedback TPDO late")).count();
+    assert!(late <= 2 + seconds as usize / 10, "{late} late-feedback lines for {stalls} stalls: {}", s["log"]);
+    let counted = s["counters"]["feedback_late"].as_u64().unwrap();
+    assert!(counted >= stalls / 2, "{counted} drives counted late in {stalls} stalls of 60 ms: {s}");
     // One stall longer than the drives' budget: a safe stop (the drives' own heartbeat
     // watch, or the daemon's on the late feedback, whichever comes first).
     signal(pid, libc::SIGSTOP);
