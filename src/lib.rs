@@ -22,5 +22,6 @@ pub mod ident;
 pub mod input_file;
 pub mod model;
 pub mod od;
+pub mod sched;
 pub mod sim;
 pub mod wire;

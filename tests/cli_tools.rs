@@ -747,8 +747,13 @@ fn thread_policies(pid: u32) -> Vec<(String, u32)> {
 /// Whether this system lets a thread of this process take SCHED_FIFO (root, or
 /// CAP_SYS_NICE, or an rtprio limit).
 fn fifo_allowed() -> bool {
-    std::thread::spawn(|| {
-        let p = libc::sched_param { sched_priority: 40 };
+    fifo_allowed_at(40)
+}
+
+/// Whether a thread of this process may take SCHED_FIFO at `priority`.
+fn fifo_allowed_at(priority: i32) -> bool {
+    std::thread::spawn(move || {
+        let p = libc::sched_param { sched_priority: priority };
         // SAFETY: a plain syscall on this short-lived thread.
         unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
     })
@@ -757,7 +762,8 @@ fn fifo_allowed() -> bool {
 }
 
 /// `[supervision] realtime = true`: where the system allows it, the daemon's thread runs
-/// SCHED_FIFO and the simulated drives' thread does not; where it does not (here made so
+/// SCHED_FIFO, and so does the simulated drives' thread (above it, as hardware the host
+/// never holds off: `sim::runner::SIM_PRIORITY`); where it does not (here made so
 /// by dropping CAP_SYS_NICE and the rtprio limit), the daemon does not start and says
 /// which limit to raise.
 #[test]
@@ -780,20 +786,23 @@ fn realtime_scheduling_is_taken_or_its_refusal_names_the_limit() {
             .stderr(std::process::Stdio::null())
             .spawn()
             .unwrap();
-        // Wait (an event, not a time) until the drives' thread exists.
+        // Wait (an event, not a time) until both threads have taken their policy: each
+        // sets its own once it runs (the drives' thread at its start, the daemon's once
+        // the bus is open), which a loaded machine may delay; at most 30 s.
+        let sim_fifo = u32::from(fifo_allowed_at(morphd::sim::runner::SIM_PRIORITY));
+        let policy = |p: &[(String, u32)], name: &str| p.iter().find(|(n, _)| n == name).map(|p| p.1);
         let mut policies = Vec::new();
         for _ in 0..600 {
             policies = thread_policies(child.id());
-            if policies.iter().any(|(n, _)| n == "sim-drives") {
+            if policy(&policies, "morphd") == Some(1) && policy(&policies, "sim-drives") == Some(sim_fifo) {
                 break;
             }
             std::thread::sleep(std::time::Duration::from_millis(50));
         }
         let _ = child.kill();
         let _ = child.wait();
-        let main = policies.iter().find(|(n, _)| n == "morphd").map(|p| p.1);
-        let sims = policies.iter().find(|(n, _)| n == "sim-drives").map(|p| p.1);
-        assert_eq!((main, sims), (Some(1), Some(0)), "{policies:?}");
+        let (main, sims) = (policy(&policies, "morphd"), policy(&policies, "sim-drives"));
+        assert_eq!((main, sims), (Some(1), Some(sim_fifo)), "{policies:?}");
     }
     // The refusal: no CAP_SYS_NICE (setpriv drops it from root's bounding set; another
     // user has none) and no rtprio limit.

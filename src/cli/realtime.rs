@@ -58,32 +58,22 @@ fn rlimit(r: nix::sys::resource::Resource) -> (Option<u64>, Option<u64>) {
     }
 }
 
-/// Sets the calling thread's policy: SCHED_FIFO at `priority`, or SCHED_OTHER (0).
-/// (nix has no sched_setscheduler.)
-#[allow(unsafe_code)]
-fn set_policy(policy: libc::c_int, priority: i32) -> Result<(), nix::errno::Errno> {
-    let param = libc::sched_param { sched_priority: priority };
-    // SAFETY: a plain syscall on the calling thread (pid 0) with a valid sched_param.
-    let r = unsafe { libc::sched_setscheduler(0, policy, &param) };
-    if r == 0 { Ok(()) } else { Err(nix::errno::Errno::last()) }
-}
-
 /// With `wanted`, makes the calling thread real-time and locks the process's memory
-/// (current and future pages). Called on the daemon's thread once the bus is open, so
-/// threads started before (the simulated drives of `--bus mem`: computers of their own)
-/// keep the normal policy.
+/// (current and future pages). Called on the daemon's thread once the bus is open; the
+/// simulated drives of `--bus mem` have a thread of their own, which takes real time by
+/// itself where it may ([`crate::sim::runner::SIM_PRIORITY`]).
 pub fn apply(wanted: bool) -> Result<(), RealtimeError> {
     if !wanted {
         return Ok(());
     }
-    set_policy(libc::SCHED_FIFO, PRIORITY).map_err(|errno| {
+    crate::sched::set_fifo(PRIORITY).map_err(|errno| {
         let (rtprio_soft, rtprio_hard) = rlimit(nix::sys::resource::Resource::RLIMIT_RTPRIO);
         RealtimeError::Scheduler { errno, rtprio_soft, rtprio_hard }
     })?;
     use nix::sys::mman::{MlockAllFlags, mlockall};
     mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE).map_err(|errno| {
         // The thread stays as it was before the refusal: not real time.
-        let _ = set_policy(libc::SCHED_OTHER, 0);
+        let _ = crate::sched::set_normal();
         let memlock_soft_kib =
             rlimit(nix::sys::resource::Resource::RLIMIT_MEMLOCK).0.map(|b| if b == u64::MAX { b } else { b / 1024 });
         RealtimeError::LockMemory { errno, memlock_soft_kib }
@@ -95,7 +85,7 @@ pub fn apply(wanted: bool) -> Result<(), RealtimeError> {
 /// For the runtime's other threads (`on_thread_start`): the normal policy, whatever the
 /// thread that started them had.
 pub fn leave() {
-    let _ = set_policy(libc::SCHED_OTHER, 0);
+    let _ = crate::sched::set_normal();
 }
 
 #[cfg(test)]

@@ -66,16 +66,21 @@ pub struct Known {
 pub struct Estimate {
     pub value: f64,
     pub ci95: [f64; 2],
+    /// The unconstrained fit gave a value below zero for what cannot be negative (a
+    /// friction): the value is 0, from a refit without the term, and the interval runs
+    /// from 0 to the unconstrained fit's upper bound.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub held_at_zero: bool,
 }
 
 impl Estimate {
     fn relative(value: f64, rel_se: f64) -> Estimate {
         let half = 1.96 * rel_se * value.abs();
-        Estimate { value, ci95: [value - half, value + half] }
+        Estimate { value, ci95: [value - half, value + half], held_at_zero: false }
     }
 
     fn of(f: &Ols, j: usize) -> Estimate {
-        Estimate { value: f.beta[j], ci95: f.ci95(j) }
+        Estimate { value: f.beta[j], ci95: f.ci95(j), held_at_zero: false }
     }
 
     pub fn contains(&self, x: f64) -> bool {
@@ -160,13 +165,16 @@ fn slow_moves(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
 const SLOW_GAP_S: f64 = 50e-3;
 
 /// How many moves of `phase` from leg `from` on can be integrated (no gap longer than
-/// 5 ms): the executor repeats fast moves whose feedback had holes.
+/// [`MOVE_GAP_S`]): the executor repeats fast moves whose feedback had holes.
 pub fn usable_moves(samples: &[Sample], phase: Phase, from_leg: u32) -> usize {
     moves(samples, phase).iter().filter(|m| m[0].leg >= from_leg).count()
 }
 
-/// The longest gap a fast move may have and still be integrated.
-const MOVE_GAP_S: f64 = 5e-3;
+/// The longest gap a fast move may have and still be integrated: the trapezoid runs
+/// across it. A loaded host (4 busy loops on 2 cores, issue 35) leaves SYNC gaps of 5-14
+/// ms in nearly every fast move; at 5 ms none was usable and identify failed. Measured
+/// at 15 ms under that load: inertia within 2.5 %, the skin within 4 %, three runs.
+const MOVE_GAP_S: f64 = 15e-3;
 
 /// Samples dropped at each end of a segment (the smoothing's edges).
 const EDGE: usize = 20;
@@ -311,7 +319,40 @@ pub fn fit_dynamic(samples: &[Sample], known: &Known, statics: &StaticFit) -> Re
     need("inertia", rows.len(), 150, "the fast moves were too few, or too many of their feedback frames were lost")?;
     let x: Vec<Vec<f64>> = rows.iter().map(|r| r.x.to_vec()).collect();
     let u: Vec<f64> = rows.iter().map(|r| r.u).collect();
-    let f = ols(&x, &u).ok_or(FitError::Degenerate { what: "inertia", why: "the drive did not accelerate" })?;
+    let degenerate = FitError::Degenerate { what: "inertia", why: "the drive did not accelerate" };
+    let free = ols(&x, &u).ok_or(degenerate.clone())?;
+    // Friction is never negative. A friction term the data put below zero (noise, a
+    // loaded host's gaps, a plant with little of it) is held at zero: the model is fitted
+    // again without it, and its interval runs from 0 to the free fit's upper bound, so
+    // what the data allow is still said.
+    // Held one after the other while any is still below zero (holding the dry friction
+    // can push the viscous one under).
+    let mut negative: Vec<usize> = Vec::new();
+    let mut f = free.clone();
+    while let Some(j) = [1, 2]
+        .into_iter()
+        .filter(|j| !negative.contains(j) && f.beta[*j] < 0.0)
+        .min_by(|a, b| f.beta[*a].total_cmp(&f.beta[*b]).then(a.cmp(b)))
+    {
+        negative.push(j);
+        let kept: Vec<usize> = (0..4).filter(|j| !negative.contains(j)).collect();
+        let x: Vec<Vec<f64>> = rows.iter().map(|r| kept.iter().map(|&j| r.x[j]).collect()).collect();
+        let g = ols(&x, &u).ok_or(degenerate.clone())?;
+        // Back in the full layout, the held terms at zero.
+        let (mut beta, mut se) = (vec![0.0; 4], vec![0.0; 4]);
+        for (k, &j) in kept.iter().enumerate() {
+            beta[j] = g.beta[k];
+            se[j] = g.se[k];
+        }
+        f = Ols { beta, se, ..g };
+    }
+    let friction = |j: usize| {
+        if negative.contains(&j) {
+            Estimate { value: 0.0, ci95: [0.0, free.ci95(j)[1].max(0.0)], held_at_zero: true }
+        } else {
+            Estimate::of(&f, j)
+        }
+    };
     if f.beta[0].is_nan() || f.beta[0] <= 0.0 {
         return Err(FitError::Unphysical {
             what: "inertia",
@@ -343,8 +384,8 @@ pub fn fit_dynamic(samples: &[Sample], known: &Known, statics: &StaticFit) -> Re
     }
     Ok(DynamicFit {
         inertia_kg_m2: inertia,
-        friction_nm_s_per_rad: Estimate::of(&f, 1),
-        coulomb_friction_nm: Estimate::of(&f, 2),
+        friction_nm_s_per_rad: friction(1),
+        coulomb_friction_nm: friction(2),
         offset_nm: f.beta[3],
         residual: f.residual_rms,
         balance_rms: f.y_rms,

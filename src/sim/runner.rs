@@ -85,10 +85,20 @@ pub fn spawn(
     (SimHandle { tx }, tokio::spawn(run(Link::new(port), sims, rx, false)))
 }
 
+/// The SCHED_FIFO priority the simulated drives' thread takes where the system allows
+/// it: above the daemon's real-time priority (40), as real drives are computers of their
+/// own that the host's load never holds off, below a PREEMPT_RT kernel's interrupt
+/// threads (50).
+pub const SIM_PRIORITY: i32 = 45;
+
 /// Starts simulated drives for `nodes` on `port` on a thread of their own with its own
 /// runtime, as real drives are computers of their own: a daemon that is busy, or
 /// stopped by a signal, does not also starve its drives (`--bus mem`, `demo`, `bench
-/// cycle`). Real time only. The thread ends when the handle and the port are gone.
+/// cycle`). The thread runs SCHED_FIFO at [`SIM_PRIORITY`] where the system allows it
+/// (root, CAP_SYS_NICE or an RLIMIT_RTPRIO of 45), so the host's other work does not make
+/// the drives late either; elsewhere it runs at the normal policy, said at debug level,
+/// and a starved thread drops regulation time rather than answering late ([`MAX_LAG`]).
+/// Real time only. The thread ends when the handle and the port are gone.
 pub fn spawn_thread(
     port: BusPort,
     config: &Config,
@@ -99,6 +109,12 @@ pub fn spawn_thread(
     let (tx, rx) = mpsc::unbounded_channel();
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     std::thread::Builder::new().name("sim-drives".into()).spawn(move || {
+        match crate::sched::set_fifo(SIM_PRIORITY) {
+            Ok(()) => tracing::debug!("the simulated drives' thread runs SCHED_FIFO priority {SIM_PRIORITY}"),
+            Err(e) => tracing::debug!(
+                "the simulated drives' thread runs at the normal policy (SCHED_FIFO {SIM_PRIORITY} refused: {e})"
+            ),
+        }
         if let Err(e) = rt.block_on(run(Link::new(port), sims, rx, true)) {
             tracing::warn!("the simulated drives stopped: {e}");
         }

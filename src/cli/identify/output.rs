@@ -141,7 +141,11 @@ impl Report {
                         Ok((ps, extra)) => {
                             let mut configured = serde_json::Map::new();
                             for p in ps {
-                                o.insert(p.key.into(), json!({"value": p.est.value, "ci95": p.est.ci95}));
+                                let mut e = json!({"value": p.est.value, "ci95": p.est.ci95});
+                                if p.est.held_at_zero {
+                                    e["held_at_zero"] = json!(true);
+                                }
+                                o.insert(p.key.into(), e);
                                 configured.insert(p.key.into(), json!(p.configured));
                             }
                             o.insert("configured".into(), serde_json::Value::Object(configured));
@@ -205,8 +209,11 @@ impl fmt::Display for Report {
                 Ok((ps, extra)) => {
                     writeln!(f, "node {} ({}):", r.node, r.name)?;
                     for p in ps {
-                        let conf =
+                        let mut conf =
                             p.configured.map_or("the model has none".to_string(), |c| format!("configured {}", sig(c)));
+                        if p.est.held_at_zero {
+                            conf += "; fitted below 0, held at 0";
+                        }
                         writeln!(
                             f,
                             "  {:<24} {:>11} {:<10} 95 % {} .. {}   ({conf})",

@@ -148,3 +148,61 @@ fn lost_samples_in_a_fast_move_do_not_spoil_the_inertia() {
     assert!((dy.inertia_kg_m2.value - truth.j).abs() / truth.j < 0.03, "{dy:?}");
     assert!(dy.samples > 900, "every move kept: {}", dy.samples);
 }
+
+/// A loaded host's SYNC gaps in the fast moves (issue 35: under 4 busy loops, gaps of
+/// 5-14 ms in every move, which left none under the old 5 ms limit): runs of 4 to 13
+/// samples missing every 40 samples. Each move is integrated across them and the
+/// inertia is found within 3 %; a move with a gap past `MOVE_GAP_S` is left out.
+#[test]
+fn host_stalls_of_up_to_14_ms_in_every_fast_move_do_not_spoil_the_inertia() {
+    let truth = Truth { pitch_mm: 0.4, ks: 45.0, j: 5.95e-6, b: 3e-6, tc: 0.0 };
+    let slow = 2048.0;
+    let all = record(&truth, slow);
+    let mut k = 0usize;
+    let mut s = all.clone();
+    s.retain(|x| {
+        if x.phase != Phase::Dynamic {
+            return true;
+        }
+        k += 1;
+        // Samples 15.. of every 40: a gap of 4 + (k / 40) % 10 samples, 5-14 ms.
+        let gap = 4 + (k / 40) % 10;
+        let at = k % 40;
+        !(15..15 + gap).contains(&at)
+    });
+    let gaps = s.windows(2).filter(|w| w[0].phase == Phase::Dynamic && w[1].t_s - w[0].t_s > 5e-3).count();
+    assert!(gaps >= 20, "the recording has the gaps: {gaps}");
+    let st = fit_static(&s, &known(slow)).unwrap();
+    let dy = fit_dynamic(&s, &known(slow), &st).unwrap();
+    assert!((dy.inertia_kg_m2.value - truth.j).abs() / truth.j < 0.03, "{dy:?}");
+    assert_eq!(usable_moves(&s, Phase::Dynamic, 0), usable_moves(&all, Phase::Dynamic, 0), "every move kept");
+    // A gap past the limit (20 ms) leaves its move out, and only that one.
+    let mut cut = all.clone();
+    let first = cut.iter().position(|x| x.phase == Phase::Dynamic).unwrap();
+    cut.drain(first + 40..first + 60);
+    assert_eq!(usable_moves(&cut, Phase::Dynamic, 0) + 1, usable_moves(&all, Phase::Dynamic, 0));
+}
+
+/// A plant without dry friction: noise alone can put its fitted dry friction below
+/// zero; friction is never reported negative: held at 0, the interval from 0 up, and
+/// the inertia from the refit without the term.
+#[test]
+fn a_friction_fitted_below_zero_is_held_at_zero_with_its_interval_from_zero() {
+    let truth = Truth { pitch_mm: 0.4, ks: 45.0, j: 5.95e-6, b: 3e-6, tc: 0.0 };
+    let slow = 2048.0;
+    // A small negative dry friction in the data itself: the free fit must find it below 0.
+    let s = record(&Truth { tc: -2e-4, ..truth }, slow);
+    let st = fit_static(&s, &known(slow)).unwrap();
+    let dy = fit_dynamic(&s, &known(slow), &st).unwrap();
+    let c = dy.coulomb_friction_nm;
+    assert!(c.held_at_zero && c.value == 0.0 && c.ci95[0] == 0.0 && c.ci95[1] >= 0.0, "{c:?}");
+    let b = dy.friction_nm_s_per_rad;
+    assert!(b.value >= 0.0 && b.ci95[0] >= 0.0 || !b.held_at_zero && b.value > 0.0, "never negative: {dy:?}");
+    assert!((dy.inertia_kg_m2.value - truth.j).abs() / truth.j < 0.1, "{dy:?}");
+    // A plant with its friction: nothing held.
+    let s = record(&Truth { tc: 1e-3, ..truth }, slow);
+    let st = fit_static(&s, &known(slow)).unwrap();
+    let dy = fit_dynamic(&s, &known(slow), &st).unwrap();
+    let c = dy.coulomb_friction_nm;
+    assert!(!c.held_at_zero && (c.value - 1e-3).abs() < 0.05e-3, "{dy:?}");
+}
