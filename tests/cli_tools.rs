@@ -152,10 +152,16 @@ fn bench_cycle_prints_its_figures_as_json() {
     ] {
         assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {v}");
     }
-    for k in ["tpdo_lost", "rpdo_late", "cycles"] {
+    for k in ["tpdo_lost", "tpdo_not_sent", "tpdo_missed", "feedback_late", "rpdo_late", "cycles"] {
         assert!(v[k].as_u64().is_some(), "{k}: {v}");
     }
     assert!(v["cycles"].as_u64().unwrap() > 100, "{v}");
+    // What the drives did not send and what the daemon did not read are told apart: the
+    // TPDOs on the bus are those the drives sent, and the daemon read all but the missed.
+    let (on_bus, read, missed) =
+        (v["tpdos_on_bus"].as_u64().unwrap(), v["tpdos_read"].as_u64().unwrap(), v["tpdo_missed"].as_u64().unwrap());
+    assert!(on_bus >= 4 * 100 && on_bus.saturating_sub(read) == missed, "{v}");
+    assert_eq!(v["tpdo_not_sent"], v["tpdo_lost"]);
     assert_eq!(v["strategy"], "host_cascade");
     assert!(v["sync_under_half_period"].as_u64().is_some(), "{v}");
 }

@@ -69,6 +69,8 @@ pub struct CycleFigures {
     /// send none).
     pub sync_under_half_period: usize,
     pub cycle_latency_p99_us: Option<f64>,
+    /// Cycles in which a drive put no TPDO on the bus before the next SYNC (what the
+    /// drives did not send, as the bus saw it; JSON `tpdo_lost` and `tpdo_not_sent`).
     pub tpdo_lost: u64,
     pub rpdo_late: u64,
 }
@@ -229,6 +231,10 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
             .context("starting the simulated drives' thread")?;
         crate::cli::realtime::apply(config.supervision.realtime)?;
         let (h, _d) = bus::spawn_precise(BusPort::Memory(membus.port()), sdo_config(&config));
+        // The daemon's own count of TPDOs read (the driver's), beside the bus's.
+        let counted = h.clone();
+        let tpdo_class = crate::bus::stats::CLASSES.iter().position(|c| *c == "tpdo").expect("a class of its own");
+        let tpdos_read = || counted.counters().frames[tpdo_class][0];
         let opts = StartOptions { commission: true, record: None, stop: None, wait_for_reset: false, accept_unverified: false };
         let sup = supervisor::start(h, Arc::clone(&config), od, opts).await.context("starting supervision")?;
         if host {
@@ -246,9 +252,14 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         // for the heartbeats, EMCYs and SDO of a run.
         let capacity = (args.seconds * 1e6 / args.sync_us as f64) as usize * (3 * nodes.len() + 4);
         // A passive analyser: every frame stamped as it is put on the bus, nobody woken.
+        let late0 = sup.status().counters.feedback_late;
+        let read0 = tpdos_read();
         let analyser = membus.analyser(capacity);
         tokio::time::sleep(window).await;
         let (timeline, missed) = analyser.finish();
+        // The frames on the bus at the end have until the next cycle to be read.
+        tokio::time::sleep(config.network.sync_period).await;
+        let read = tpdos_read().saturating_sub(read0);
         let wall = t0.elapsed();
         anyhow::ensure!(missed == 0, "the analyser's capture of {capacity} frames overflowed ({missed} not kept)");
         if let Some(path) = &args.candump {
@@ -261,15 +272,21 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
         };
         let rss = rss_mb();
         let status = sup.status();
+        let feedback_late = status.counters.feedback_late.saturating_sub(late0);
         sup.shutdown().await;
         let ids: Vec<u8> = nodes.iter().map(|n| n.get()).collect();
         let f = figures(&timeline, &ids, config.network.sync_period, host);
+        // TPDOs that were on the bus in the window but that the daemon never read (give
+        // or take those in flight at its two ends: at most a cycle's worth).
+        let is_tpdo = |fr: &Frame| matches!(crate::canopen::cob::classify(fr.id()), crate::canopen::cob::CobKind::Tpdo(..));
+        let on_bus = timeline.iter().filter(|(_, fr)| is_tpdo(fr)).count() as u64;
+        let tpdo_missed = on_bus.saturating_sub(read);
         let percent = |d: Duration| d.as_secs_f64() / wall.as_secs_f64() * 100.0;
         let (cpu_percent, sim_cpu_percent) = (percent(cpu), percent(sim_cpu));
         // The daemon's share: the process less the drives' thread.
         let daemon_cpu_percent = (cpu_percent - sim_cpu_percent).max(0.0);
         println!(
-            "{} drive(s), SYNC every {} us, {}, {:.1} s watched: {} cycles; SYNC period min {:.0} us, p50 {:.0} us, p99 {:.0} us, max {:.0} us; TPDOs lost {}, RPDOs late {}; CPU of one core: daemon {:.1} %, simulated drives {:.1} %; RSS {:.1} MB; mode {}",
+            "{} drive(s), SYNC every {} us, {}, {:.1} s watched: {} cycles; SYNC period min {:.0} us, p50 {:.0} us, p99 {:.0} us, max {:.0} us; TPDOs not sent by the drives {}, missed by the daemon {}, feedback late {} time(s); RPDOs late {}; CPU of one core: daemon {:.1} %, simulated drives {:.1} %; RSS {:.1} MB; mode {}",
             nodes.len(),
             args.sync_us,
             if host { "host_cascade" } else { "drive_position" },
@@ -280,6 +297,8 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
             f.sync_period_p99_us,
             f.sync_period_max_us,
             f.tpdo_lost,
+            tpdo_missed,
+            feedback_late,
             f.rpdo_late,
             daemon_cpu_percent,
             sim_cpu_percent,
@@ -297,6 +316,11 @@ pub fn run(args: &CycleArgs) -> anyhow::Result<ExitCode> {
                 "sync_deviation_p99_us": f.sync_deviation_p99_us,
                 "cycle_latency_p99_us": f.cycle_latency_p99_us,
                 "tpdo_lost": f.tpdo_lost,
+                "tpdo_not_sent": f.tpdo_lost,
+                "tpdo_missed": tpdo_missed,
+                "tpdos_on_bus": on_bus,
+                "tpdos_read": read,
+                "feedback_late": feedback_late,
                 "rpdo_late": f.rpdo_late,
                 "cpu_percent": cpu_percent,
                 "daemon_cpu_percent": daemon_cpu_percent,
