@@ -165,7 +165,7 @@ fn slow_moves(samples: &[Sample], phase: Phase) -> Vec<Vec<Sample>> {
 const SLOW_GAP_S: f64 = 50e-3;
 
 /// How many moves of `phase` from leg `from` on can be integrated (no gap longer than
-/// [`MOVE_GAP_S`]): the executor repeats fast moves whose feedback had holes.
+/// `MOVE_GAP_S`, 15 ms): the executor repeats fast moves whose feedback had holes.
 pub fn usable_moves(samples: &[Sample], phase: Phase, from_leg: u32) -> usize {
     moves(samples, phase).iter().filter(|m| m[0].leg >= from_leg).count()
 }
