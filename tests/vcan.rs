@@ -760,7 +760,9 @@ fn verify_with_python_canopen_local_nodes_as_the_drives() {
             }
         }
     });
-    let first = rx.recv_timeout(Duration::from_secs(30)).expect("the LocalNodes start");
+    // An event (its "serving" line), bounded generously: python-canopen reading the EDS
+    // for four nodes in the emulated guest took over 30 s beside 4 busy loops (issue 35).
+    let first = rx.recv_timeout(Duration::from_secs(180)).expect("the LocalNodes start");
     assert_eq!(first, "serving");
     let downloads = |rx: &std::sync::mpsc::Receiver<String>| -> Vec<String> {
         std::thread::sleep(Duration::from_millis(500));
