@@ -17,7 +17,16 @@ fn an_estop_during_a_reset_or_a_homing_of_the_demo_leaves_every_drive_disabled_3
         let o = estop_during(&addr, p, 30);
         eprintln!("{}: {} trials, {} cut short, the procedure alone {:?}", p.name, o.trials, o.cut_short, o.duration);
         assert_eq!(o.trials, 30);
-        // The instants covered the procedure: some E-stops came while it ran.
-        assert!(o.cut_short > 0, "{}: no E-stop came during the procedure ({o:?})", p.name);
+        // The instants covered the procedure: some E-stops came while it ran. A procedure
+        // quicker than a few HTTP round trips cannot be cut short from outside: the
+        // homing (method 35, a few SDO round trips) takes about 1 ms now that the
+        // simulated drives' thread runs in real time where allowed (issue 35), as it would
+        // on a real bus; its 30 E-stops then all come just after it, which is still
+        // checked (every drive disabled, and staying so), and said.
+        if o.duration >= std::time::Duration::from_millis(5) {
+            assert!(o.cut_short > 0, "{}: no E-stop came during the procedure ({o:?})", p.name);
+        } else {
+            eprintln!("{}: the procedure alone took {:?}, too quick to be cut short over HTTP", p.name, o.duration);
+        }
     }
 }
