@@ -137,14 +137,14 @@ const TELL_DROPPED_EVERY: Duration = Duration::from_secs(10);
 struct Dropped {
     total: Duration,
     told: Duration,
-    told_at: Option<Instant>,
+    told_at: Option<std::time::Instant>,
 }
 
 impl Dropped {
     fn note(&mut self, sims: &mut [SimNode], now: std::time::Instant) {
         let dropped: Duration = sims.iter_mut().map(|s| s.drop_lag(now, MAX_LAG)).sum();
         self.total += dropped;
-        let due = self.told_at.is_none_or(|t| Instant::now() >= t + TELL_DROPPED_EVERY);
+        let due = self.told_at.is_none_or(|t| now >= t + TELL_DROPPED_EVERY);
         if self.total > self.told && due {
             tracing::warn!(
                 "the simulated drives fell more than {} ms behind real time (a busy host): {} ms of their regulation dropped so far, the physics standing still over it",
@@ -152,7 +152,7 @@ impl Dropped {
                 self.total.as_millis()
             );
             self.told = self.total;
-            self.told_at = Some(Instant::now());
+            self.told_at = Some(now);
         }
     }
 }

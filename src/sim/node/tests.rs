@@ -166,3 +166,26 @@ fn with_a_vendor_eds_that_leaves_the_identity_open_the_drive_takes_it_from_the_c
     let shipped = crate::od::epos2().entry(o::VENDOR_ID).unwrap().default.clone().unwrap().value;
     assert_eq!(u64::from(read(&mut b, 1)), shipped.as_i128().unwrap() as u64);
 }
+
+/// A starved host: 99 ms behind its next cycle (due 1 ms after the last) with 20 ms
+/// allowed, the 79 ms before are dropped
+/// (counted, whole milliseconds) and only the last 20 cycles run; behind by less than
+/// the bound, nothing is dropped; an SDO request is still answered at once.
+#[test]
+fn regulation_far_behind_the_clock_is_dropped_and_counted_then_the_node_answers() {
+    let mut b = bench();
+    b.node.handle_timeout(b.t);
+    b.t += Duration::from_millis(100);
+    let max = Duration::from_millis(20);
+    assert_eq!(b.node.drop_lag(b.t, max), Duration::from_millis(79));
+    assert_eq!(b.node.snapshot().regulation_dropped, Duration::from_millis(79));
+    assert!(b.node.poll_timeout() >= b.t - max, "only the last 20 ms are left to run");
+    assert_eq!(b.node.drop_lag(b.t, max), Duration::ZERO, "nothing more behind than the bound");
+    // The device type 0x1000:00 read: answered.
+    let reply = b.sdo([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]);
+    assert_eq!(reply[0], 0x43, "{reply:?}");
+    b.t += Duration::from_millis(15);
+    b.node.handle_timeout(b.t);
+    assert_eq!(b.node.drop_lag(b.t, max), Duration::ZERO);
+    assert_eq!(b.node.snapshot().regulation_dropped, Duration::from_millis(79));
+}
